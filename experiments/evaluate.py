@@ -1,0 +1,92 @@
+"""Evaluate an army on a map and print one JSON object (or a short table).
+
+    python -m experiments.evaluate hill --policy blob --episodes 1000 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+from marl_cluster.sim.maps import MAPS
+from marl_cluster.sim.scripted import POLICIES
+
+
+def wilson_interval(wins: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval for a win rate of `wins` out of `n`."""
+    if n == 0:
+        return 0.0, 1.0
+    p = wins / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def evaluate_scripted(
+    map_name: str, policy: str, episodes: int, seed: int = 0, frame_skip: int = 8, chunk: int = 1000
+) -> dict:
+    """Play `episodes` seeded battles of a scripted army; returns the summary dict."""
+    import jax
+
+    from marl_cluster.sim import maps, rollout, scripted
+
+    scenario = maps.make_scenario(map_name)
+    controller = scripted.get_controller(policy, map_name)
+    chunk = min(chunk, episodes)
+    play = jax.jit(lambda k: rollout.play_episodes(k, scenario, controller, chunk, frame_skip))
+    t0 = time.perf_counter()
+    totals: dict[str, float] = {}
+    done = 0
+    key = jax.random.PRNGKey(seed)
+    while done < episodes:
+        key, sub = jax.random.split(key)
+        final = jax.tree_util.tree_map(lambda a: a[: episodes - done], play(sub))
+        s = rollout.summarize(final, scenario.n_allies)
+        n = s.pop("episodes")
+        for k, v in s.items():
+            totals[k] = totals.get(k, 0.0) + v * n
+        done += n
+    out = {"map": map_name, "policy": policy, "episodes": episodes, "seed": seed}
+    out.update({k: v / episodes for k, v in totals.items()})
+    lo, hi = wilson_interval(round(out["win_rate"] * episodes), episodes)
+    out["win_rate_ci95"] = [lo, hi]
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__.splitlines()[0])
+    ap.add_argument("map", help=f"map name ({', '.join(sorted(MAPS))})")
+    ap.add_argument("--policy", default="blob", help=f"scripted army ({', '.join(POLICIES)})")
+    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--frame-skip", type=int, default=8)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    if args.map not in MAPS:
+        ap.error(f"map {args.map!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
+    if args.policy not in POLICIES:
+        ap.error(f"--policy {args.policy!r} is unknown; allowed: {', '.join(POLICIES)}")
+    if args.episodes < 1:
+        ap.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.frame_skip < 1:
+        ap.error(f"--frame-skip must be >= 1, got {args.frame_skip}")
+    out = evaluate_scripted(args.map, args.policy, args.episodes, args.seed, args.frame_skip)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        lo, hi = out["win_rate_ci95"]
+        print(
+            f"{out['map']:8s} {out['policy']:10s} episodes {out['episodes']}  win {out['win_rate']:.3f} "
+            f"[{lo:.3f}, {hi:.3f}]  loss {out['loss_rate']:.3f}  time-out {out['timeout_rate']:.3f}  "
+            f"allies alive {out['mean_allies_alive']:.1f}  ({out['wall_s']:.1f}s)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,285 @@
+"""The maps (flat, hill, defense) as data, a registry, and the per-episode spawn.
+
+A map is a `MapSpec`: size, terrain rectangles, the allied block, enemy squads (formation, stance,
+goal), time limit and optional objective. `make_scenario` turns a spec plus unit counts into a
+`Scenario`: the traced `SimParams` and the spawn slots, validated before anything compiles.
+Adding a map is adding one `MapSpec` to `MAPS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from marl_cluster.sim import terrain
+from marl_cluster.sim.formations import Arc, Block, Formation, min_gap
+from marl_cluster.sim.types import ATTACK_MOVE, HOLD, MOVE, RUNNING, BattleState, Orders, SimParams
+from marl_cluster.sim.units import unit_arrays, unit_type
+
+STANCES = {"move": MOVE, "attack_move": ATTACK_MOVE, "hold": HOLD}
+
+
+@dataclasses.dataclass(frozen=True)
+class Squad:
+    """A group of enemies spawned together with one standing order.
+
+    `goal` None means "stay at the spawn point"; `share` is this squad's fraction of the enemies
+    when the map has no random split.
+    """
+
+    formation: Formation
+    stance: str = "attack_move"
+    goal: tuple[float, float] | None = None
+    share: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class MapSpec:
+    """A map as data. Distances in cells, times in seconds."""
+
+    name: str
+    size: tuple[float, float]
+    allies: Block
+    squads: tuple[Squad, ...]
+    n_enemies: int
+    n_allies: int = 45
+    terrain: tuple[tuple[float, float, float, float], ...] = ()
+    time_limit_s: float = 60.0
+    unit: str = "stalker"
+    army_jitter: float = 1.5  # whole-army shift per episode, uniform in [-j, j] per axis
+    unit_jitter: float = 0.15  # per-unit shift per episode
+    # random split: squad 0 gets a uniform integer fraction in [lo, hi] of the enemies, squad 1 the rest
+    split: tuple[float, float] | None = None
+    objective: tuple[float, float, float] | None = None  # (x, y, radius) enemies try to hold
+    capture_s: float = 2.0
+    description: str = ""
+
+
+# --------------------------------------------------------------------------------------- maps
+FLAT = MapSpec(
+    name="flat",
+    size=(64.0, 48.0),
+    allies=Block(center=(12.0, 24.0), cols=5),
+    squads=(
+        Squad(Arc(center=(14.0, 24.0), radius=21.0, start_deg=-75, end_deg=75, rows=2), "attack_move", (12.0, 24.0)),
+    ),
+    n_enemies=45,
+    time_limit_s=60.0,
+    description="open ground; the enemy advances in a concave arc that wraps round the allied block",
+)
+
+HILL = MapSpec(
+    name="hill",
+    size=(64.0, 48.0),
+    allies=Block(center=(12.0, 24.0), cols=5),
+    squads=(Squad(Arc(center=(35.0, 24.0), radius=8.0, start_deg=-65, end_deg=65, rows=3), "hold"),),
+    n_enemies=36,
+    terrain=((30.0, 8.0, 34.0, 22.6), (30.0, 25.4, 34.0, 40.0)),
+    time_limit_s=90.0,
+    description="a ridge with one narrow passage; the enemy holds a concave round the passage exit",
+)
+
+DEFENSE = MapSpec(
+    name="defense",
+    size=(64.0, 64.0),
+    allies=Block(center=(32.0, 14.0), cols=5),
+    squads=(
+        Squad(Block(center=(10.0, 54.0), cols=4), "attack_move", (32.0, 10.0)),
+        Squad(Block(center=(54.0, 54.0), cols=4), "attack_move", (32.0, 10.0)),
+    ),
+    n_enemies=40,
+    terrain=((27.0, 30.0, 37.0, 64.0),),
+    split=(0.2, 0.8),
+    objective=(32.0, 10.0, 4.0),
+    time_limit_s=60.0,
+    description="two lanes meet at the allies' point; a random share of the enemy comes down each",
+)
+
+MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE)}
+
+
+def get_map(name: str) -> MapSpec:
+    """The registered map called `name`, or a ValueError listing the known maps."""
+    if name not in MAPS:
+        raise ValueError(f"map {name!r} is unknown; known maps: {sorted(MAPS)}")
+    return MAPS[name]
+
+
+# --------------------------------------------------------------------------------------- scenario
+@struct.dataclass
+class Spawn:
+    """Where and how a battle starts. Slots are before jitter."""
+
+    ally_slots: jnp.ndarray  # [A, 2]
+    squad_slots: jnp.ndarray  # [S, E, 2] every squad laid out for all E enemies
+    squad_stance: jnp.ndarray  # [S] int32
+    squad_goal: jnp.ndarray  # [S, 2]; NaN rows mean "hold the spawn point"
+    squad_count: jnp.ndarray  # [S] int32 enemies per squad without a random split
+    split: jnp.ndarray  # [2] (lo, hi) fraction of the enemies that squad 0 gets, if has_split
+    army_jitter: float
+    unit_jitter: float
+    has_split: bool = struct.field(pytree_node=False, default=False)
+
+
+@struct.dataclass
+class Scenario:
+    """A map instantiated for given unit counts: what `reset` and the physics need."""
+
+    params: SimParams
+    spawn: Spawn
+    name: str = struct.field(pytree_node=False, default="")
+
+    @property
+    def n_allies(self) -> int:
+        return self.params.n_allies
+
+    @property
+    def n_enemies(self) -> int:
+        return int(self.spawn.squad_slots.shape[1])
+
+
+def _check_positive_int(field: str, value) -> int:
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{field} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def make_scenario(
+    map_name: str,
+    n_allies: int | None = None,
+    n_enemies: int | None = None,
+    *,
+    ally_targeting: str = "closest",
+    enemy_targeting: str = "closest",
+) -> Scenario:
+    """Build and validate a scenario. Raises ValueError naming the field on bad input."""
+    spec = get_map(map_name) if isinstance(map_name, str) else map_name
+    na = _check_positive_int("n_allies", spec.n_allies if n_allies is None else n_allies)
+    ne = _check_positive_int("n_enemies", spec.n_enemies if n_enemies is None else n_enemies)
+    for field, rule in (("ally_targeting", ally_targeting), ("enemy_targeting", enemy_targeting)):
+        if rule not in ("closest", "weakest"):
+            raise ValueError(f"{field} must be 'closest' or 'weakest', got {rule!r}")
+    ut = unit_type(spec.unit)
+    rects = np.asarray(spec.terrain, np.float32).reshape(-1, 4)
+    for r in rects:
+        if min(r[2] - r[0], r[3] - r[1]) < terrain.MIN_THICKNESS:
+            raise ValueError(f"map {spec.name!r}: terrain rectangle {tuple(r)} is thinner than {terrain.MIN_THICKNESS}")
+
+    ally_slots = spec.allies.slots(na)
+    squad_slots = np.stack([s.formation.slots(ne) for s in spec.squads])
+    # with a random split every squad may receive all enemies, so check every squad's full layout
+    capacity = _placeable(spec, ally_slots, squad_slots, ut.radius)
+    if capacity is not None:
+        raise ValueError(capacity)
+
+    if spec.split is None:
+        shares = np.asarray([s.share for s in spec.squads], np.float64)
+        counts = np.floor(shares / shares.sum() * ne).astype(np.int32)
+        counts[0] += ne - counts.sum()
+        split = np.asarray([-1.0, -1.0], np.float32)
+    else:
+        if len(spec.squads) != 2:
+            raise ValueError(f"map {spec.name!r}: a random split needs exactly 2 squads")
+        counts = np.asarray([ne, 0], np.int32)
+        split = np.asarray(spec.split, np.float32)
+    goals = np.asarray([s.goal if s.goal is not None else (np.nan, np.nan) for s in spec.squads], np.float32)
+    objective = np.asarray(spec.objective if spec.objective else (0.0, 0.0, 0.0), np.float32)
+    dt = 1.0 / 16.0
+    params = SimParams(
+        units=unit_arrays((spec.unit,) * (na + ne)),
+        terrain=jnp.asarray(rects),
+        size=jnp.asarray(spec.size, jnp.float32),
+        objective=jnp.asarray(objective),
+        dt=dt,
+        capture_ticks=int(round(spec.capture_s / dt)),
+        time_limit=int(round(spec.time_limit_s / dt)),
+        n_allies=na,
+        ally_targeting=ally_targeting,
+        enemy_targeting=enemy_targeting,
+    )
+    spawn = Spawn(
+        ally_slots=jnp.asarray(ally_slots),
+        squad_slots=jnp.asarray(squad_slots),
+        squad_stance=jnp.asarray([STANCES[s.stance] for s in spec.squads], jnp.int32),
+        squad_goal=jnp.asarray(goals),
+        squad_count=jnp.asarray(counts),
+        split=jnp.asarray(split),
+        army_jitter=spec.army_jitter,
+        unit_jitter=spec.unit_jitter,
+        has_split=spec.split is not None,
+    )
+    return Scenario(params=params, spawn=spawn, name=spec.name)
+
+
+def _placeable(spec: MapSpec, ally_slots: np.ndarray, squad_slots: np.ndarray, radius: float) -> str | None:
+    """None if every slot fits on the map, off terrain and without overlap; else the reason."""
+    w, h = spec.size
+    margin = radius + spec.army_jitter + spec.unit_jitter
+    rects = np.asarray(spec.terrain, np.float32).reshape(-1, 4)
+    groups = [("allies", ally_slots, spec.n_allies)] + [
+        (f"enemy squad {i}", s, spec.n_enemies) for i, s in enumerate(squad_slots)
+    ]
+    for what, slots, default in groups:
+        off_map = (slots[:, 0] < margin) | (slots[:, 0] > w - margin) | (slots[:, 1] < margin) | (
+            slots[:, 1] > h - margin
+        )
+        on_terrain = np.zeros(len(slots), bool)
+        for r in rects:
+            on_terrain |= (slots[:, 0] > r[0] - margin) & (slots[:, 0] < r[2] + margin) & (
+                slots[:, 1] > r[1] - margin
+            ) & (slots[:, 1] < r[3] + margin)
+        gap = min_gap(slots)
+        why = []
+        if off_map.any():
+            why.append(f"{int(off_map.sum())} would leave the map")
+        if on_terrain.any():
+            why.append(f"{int(on_terrain.sum())} would touch terrain")
+        if gap < 2 * (radius + spec.unit_jitter):
+            why.append(f"they would overlap (closest slots {gap:.2f} apart)")
+        if why:
+            return (
+                f"map {spec.name!r} cannot place {len(slots)} units for {what} (the map's default is "
+                f"{default}): {'; '.join(why)}; use fewer units"
+            )
+    return None
+
+
+def reset(key: jax.Array, scenario: Scenario) -> BattleState:
+    """A fresh battle: jittered spawn, enemy squads (randomly split on maps with a split)."""
+    sp = scenario.spawn
+    na, ne = scenario.n_allies, scenario.n_enemies
+    k_army, k_unit, k_split = jax.random.split(key, 3)
+    shift = jax.random.uniform(k_army, (2, 2), minval=-sp.army_jitter, maxval=sp.army_jitter)
+    wiggle = jax.random.uniform(k_unit, (na + ne, 2), minval=-sp.unit_jitter, maxval=sp.unit_jitter)
+
+    # squad membership: enemy i belongs to the first squad whose cumulative count exceeds i
+    frac = jax.random.uniform(k_split, (), minval=sp.split[0], maxval=sp.split[1])
+    n0_split = jnp.clip(jnp.round(frac * ne), 0, ne).astype(jnp.int32)
+    counts = jnp.stack([n0_split, ne - n0_split]) if sp.has_split else sp.squad_count
+    bounds = jnp.cumsum(counts)
+    i = jnp.arange(ne)
+    squad = jnp.sum(i[:, None] >= bounds[None, :], axis=1)  # [E]
+    start = jnp.concatenate([jnp.zeros(1, jnp.int32), bounds[:-1]])
+    slot = i - start[squad]
+    enemy_pos = sp.squad_slots[squad, slot] + shift[1]
+
+    pos = jnp.concatenate([sp.ally_slots + shift[0], enemy_pos]) + wiggle
+    goal = sp.squad_goal[squad]
+    enemy_goal = jnp.where(jnp.isnan(goal), enemy_pos, goal)
+    stance = jnp.concatenate([jnp.full(na, MOVE, jnp.int32), sp.squad_stance[squad]])
+    target = jnp.concatenate([pos[:na], enemy_goal])
+    u = scenario.params.units
+    return BattleState(
+        pos=pos,
+        health=u.max_health,
+        shield=u.max_shield,
+        cooldown=jnp.zeros(na + ne, jnp.float32),
+        orders=Orders(target=target, stance=stance),
+        tick=jnp.zeros((), jnp.int32),
+        capture=jnp.zeros((), jnp.int32),
+        outcome=jnp.full((), RUNNING, jnp.int32),
+    )

@@ -1,0 +1,104 @@
+"""Frames and GIFs of recorded battles, drawn with matplotlib on the host (never under jit)."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from marl_cluster.sim.maps import Scenario
+from marl_cluster.sim.types import LOSS, RUNNING, TIMEOUT, WIN, BattleState, TickInfo
+
+OUTCOME_NAMES = {RUNNING: "running", WIN: "win", LOSS: "loss", TIMEOUT: "time-out"}
+ALLY, ENEMY = "#1f77b4", "#d62728"
+
+
+def _to_numpy(tree):
+    import jax
+
+    return jax.tree_util.tree_map(np.asarray, tree)
+
+
+def draw_frame(ax, scenario: Scenario, state: BattleState, info: TickInfo | None, title: str = "") -> None:
+    """Draw one battle state (unbatched, NumPy or JAX leaves) onto a matplotlib axis."""
+    from matplotlib.patches import Circle, Rectangle
+
+    state, info = _to_numpy(state), _to_numpy(info) if info is not None else None
+    p = scenario.params
+    w, h = np.asarray(p.size)
+    na = scenario.n_allies
+    ax.clear()
+    ax.set_xlim(0, w)
+    ax.set_ylim(0, h)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_facecolor("#f4f1e8")
+    for x0, y0, x1, y1 in np.asarray(p.terrain):
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="#6b5a45"))
+    ox, oy, orad = np.asarray(p.objective)
+    if orad > 0:
+        ax.add_patch(Circle((ox, oy), orad, fill=False, ls="--", color="#444444"))
+    u = p.units
+    frac = (state.health + state.shield) / (np.asarray(u.max_health) + np.asarray(u.max_shield))
+    alive = state.health > 0
+    radius = np.asarray(u.radius)
+    if info is not None:
+        for i in np.flatnonzero(info.fired):
+            j = info.shot_target[i]
+            c = ALLY if i < na else ENEMY
+            ax.plot([state.pos[i, 0], state.pos[j, 0]], [state.pos[i, 1], state.pos[j, 1]], color=c, lw=0.6, alpha=0.7)
+    for i in range(len(alive)):
+        c = ALLY if i < na else ENEMY
+        if not alive[i]:
+            ax.plot(*state.pos[i], marker="x", color=c, alpha=0.25, ms=3)
+            continue
+        ax.add_patch(Circle(tuple(state.pos[i]), radius[i], color=c, alpha=0.35 + 0.65 * float(frac[i])))
+    t = int(state.tick) * float(p.dt)
+    n_a, n_e = int(alive[:na].sum()), int(alive[na:].sum())
+    status = OUTCOME_NAMES[int(state.outcome)]
+    ax.set_title(f"{title}  t={t:5.1f}s  allies {n_a}  enemies {n_e}  {status}", fontsize=9)
+
+
+def save_gif(
+    path: str,
+    scenario: Scenario,
+    states: BattleState,
+    infos: TickInfo,
+    every: int = 4,
+    fps: int = 12,
+    title: str = "",
+) -> int:
+    """Render a recorded episode (states [T+1], infos [T]) to a GIF, one frame per `every` ticks,
+    stopping a second after the outcome. Returns the number of frames written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    states, infos = _to_numpy(states), _to_numpy(infos)
+    outcome = states.outcome
+    done = np.flatnonzero(outcome != RUNNING)
+    end = int(done[0]) if len(done) else len(outcome) - 1
+    last = min(end + 16, len(outcome) - 1)
+    w, h = np.asarray(scenario.params.size)
+    fig, ax = plt.subplots(figsize=(6, 6 * h / w), dpi=80)
+    frames = []
+    for t in list(range(0, last, every)) + [last]:
+        s = _index(states, t)
+        info = _index(infos, t) if t < len(infos.fired) else None
+        draw_frame(ax, scenario, s, info, title)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        buf.seek(0)
+        frames.append(Image.open(buf).convert("P", palette=Image.ADAPTIVE))
+    plt.close(fig)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    return len(frames)
+
+
+def _index(tree, t: int):
+    import jax
+
+    return jax.tree_util.tree_map(lambda a: a[t], tree)

@@ -1,0 +1,115 @@
+"""Many battles at once: batched reset, `frame_skip` ticks per decision, whole scripted episodes.
+
+The per-battle functions of `physics` and `maps` are vmapped over a leading battle axis and
+scanned over time here; nothing loops over units or battles in Python.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from marl_cluster.sim import maps, physics
+from marl_cluster.sim.maps import Scenario
+from marl_cluster.sim.scripted import Controller
+from marl_cluster.sim.types import LOSS, RUNNING, TIMEOUT, WIN, BattleState, Orders, TickInfo
+
+
+@struct.dataclass
+class StepInfo:
+    """Totals over the ticks of one decision, per battle."""
+
+    damage_dealt: jnp.ndarray  # []
+    damage_taken: jnp.ndarray  # []
+
+
+def reset_batch(key: jax.Array, scenario: Scenario, n_battles: int) -> BattleState:
+    """`n_battles` fresh battles; every leaf gets a leading [B] axis."""
+    return jax.vmap(maps.reset, in_axes=(0, None))(jax.random.split(key, n_battles), scenario)
+
+
+def set_ally_orders(state: BattleState, orders: Orders, n_allies: int) -> BattleState:
+    """Replace the allies' orders ([A] leaves) and keep the enemies' standing orders."""
+    o = state.orders
+    return state.replace(
+        orders=Orders(
+            target=o.target.at[:n_allies].set(orders.target),
+            stance=o.stance.at[:n_allies].set(orders.stance),
+        )
+    )
+
+
+def run_ticks(state: BattleState, scenario: Scenario, n_ticks: int) -> tuple[BattleState, StepInfo]:
+    """Advance one battle `n_ticks` ticks, summing the damage of each tick."""
+
+    def body(s, _):
+        s, info = physics.tick(s, scenario.params)
+        return s, (info.damage_dealt, info.damage_taken)
+
+    state, (dealt, taken) = jax.lax.scan(body, state, None, length=n_ticks)
+    return state, StepInfo(damage_dealt=dealt.sum(), damage_taken=taken.sum())
+
+
+def decision_step(
+    state: BattleState, scenario: Scenario, controller: Controller, frame_skip: int
+) -> tuple[BattleState, StepInfo]:
+    """One battle: the controller orders the allies, then `frame_skip` ticks pass."""
+    state = set_ally_orders(state, controller(state, scenario), scenario.n_allies)
+    return run_ticks(state, scenario, frame_skip)
+
+
+def n_decisions(scenario: Scenario, frame_skip: int) -> int:
+    """Decisions needed for any episode to finish (by the time limit at the latest)."""
+    return -(-scenario.params.time_limit // frame_skip)
+
+
+def play_episodes(
+    key: jax.Array, scenario: Scenario, controller: Controller, n_battles: int, frame_skip: int = 8
+) -> BattleState:
+    """Play `n_battles` episodes to their end under `controller`; returns the final states [B]."""
+    state = reset_batch(key, scenario, n_battles)
+    step = jax.vmap(lambda s: decision_step(s, scenario, controller, frame_skip)[0])
+
+    def body(s, _):
+        return step(s), None
+
+    state, _ = jax.lax.scan(body, state, None, length=n_decisions(scenario, frame_skip))
+    return state
+
+
+def record_episode(
+    key: jax.Array, scenario: Scenario, controller: Controller, frame_skip: int = 8
+) -> tuple[BattleState, TickInfo]:
+    """One episode tick by tick, for the viewer: states [T+1] (incl. the start) and infos [T]."""
+    state0 = maps.reset(key, scenario)
+
+    def body(s, t):
+        s = jax.lax.cond(
+            t % frame_skip == 0,
+            lambda s: set_ally_orders(s, controller(s, scenario), scenario.n_allies),
+            lambda s: s,
+            s,
+        )
+        s2, info = physics.tick(s, scenario.params)
+        return s2, (s2, info)
+
+    _, (states, infos) = jax.lax.scan(body, state0, jnp.arange(scenario.params.time_limit))
+    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), state0, states)
+    return states, infos
+
+
+def summarize(final: BattleState, n_allies: int) -> dict[str, float]:
+    """Win / loss / time-out rates and surviving allies of finished battles ([B] leaves)."""
+    out = final.outcome
+    n = out.shape[0]
+    alive = (final.health[:, :n_allies] > 0).sum(1)
+    return {
+        "episodes": int(n),
+        "win_rate": float((out == WIN).mean()),
+        "loss_rate": float((out == LOSS).mean()),
+        "timeout_rate": float((out == TIMEOUT).mean()),
+        "unfinished_rate": float((out == RUNNING).mean()),
+        "mean_allies_alive": float(alive.mean()),
+        "mean_enemies_alive": float((final.health[:, n_allies:] > 0).sum(1).mean()),
+    }

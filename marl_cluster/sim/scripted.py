@@ -1,0 +1,134 @@
+"""Scripted controllers: the enemy AI's orders and the allied baselines.
+
+The enemy AI is a standing order per unit set at spawn (`maps.reset`): attack-move to a point
+(walk there, stop to fight anything in weapon range, chase what comes within acquire range) or
+hold position (never move, fire at what comes in range). Targeting is the simulator's low-level
+rule (closest in range by default).
+
+Allied controllers map a battle state to allied orders and are re-run every decision. `blob` is
+the naive army; `reference` picks the map's hand-written strategy. They are the baselines a
+learned policy is compared with. Group membership in the references is by spawn index (the block
+is laid out top row first), which a scripted player may know.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax.numpy as jnp
+
+from marl_cluster.sim.maps import Scenario
+from marl_cluster.sim.types import ATTACK_MOVE, HOLD, BattleState, Orders
+
+Controller = Callable[[BattleState, Scenario], Orders]  # returns orders for the allies only, [A]
+
+
+def _centroid(pos: jnp.ndarray, mask: jnp.ndarray, fallback: jnp.ndarray) -> jnp.ndarray:
+    """Mean of `pos[mask]` ([N, 2], [N]); `fallback` ([2]) when the mask is empty."""
+    n = mask.sum()
+    c = (pos * mask[:, None]).sum(0) / jnp.maximum(n, 1)
+    return jnp.where(n > 0, c, fallback)
+
+
+def _enemy(state: BattleState, scenario: Scenario) -> tuple[jnp.ndarray, jnp.ndarray]:
+    na = scenario.n_allies
+    return state.pos[na:], state.alive[na:]
+
+
+def _attack(targets: jnp.ndarray) -> Orders:
+    return Orders(target=targets, stance=jnp.full(targets.shape[0], ATTACK_MOVE, jnp.int32))
+
+
+def blob(state: BattleState, scenario: Scenario) -> Orders:
+    """Every ally attack-moves to the centroid of the living enemies."""
+    epos, ealive = _enemy(state, scenario)
+    na = scenario.n_allies
+    c = _centroid(epos, ealive, state.pos[:na].mean(0))
+    return _attack(jnp.broadcast_to(c, (na, 2)))
+
+
+def flat_reference(state: BattleState, scenario: Scenario) -> Orders:
+    """Hit one wing of the arc with the whole army, then the other.
+
+    The arc is spawned in order of angle, so its first half is the lower wing.
+    """
+    epos, ealive = _enemy(state, scenario)
+    na, ne = scenario.n_allies, scenario.n_enemies
+    lower = jnp.arange(ne) < ne // 2
+    first = _centroid(epos, ealive & lower, _centroid(epos, ealive, state.pos[:na].mean(0)))
+    return _attack(jnp.broadcast_to(first, (na, 2)))
+
+
+def hill_reference(state: BattleState, scenario: Scenario) -> Orders:
+    """Three groups: two go round the ridge's ends, the third waits, then all strike together."""
+    p = scenario.params
+    na = scenario.n_allies
+    apos, aalive = state.pos[:na], state.alive[:na]
+    epos, ealive = _enemy(state, scenario)
+    target = _centroid(epos, ealive, apos.mean(0))
+    third = jnp.arange(na) * 3 // na  # 0 top rows, 1 middle, 2 bottom
+    ridge_x0 = p.terrain[:, 0].min()
+    ridge_x1 = p.terrain[:, 2].max()
+    top_end, bottom_end = p.terrain[:, 3].max(), p.terrain[:, 1].min()
+    mid_x = 0.5 * (ridge_x0 + ridge_x1)
+    waypoint = jnp.stack(
+        [
+            jnp.stack([mid_x, 0.5 * (top_end + p.size[1])]),
+            jnp.stack([ridge_x0 - 6.0, 0.5 * (top_end + bottom_end)]),
+            jnp.stack([mid_x, 0.5 * bottom_end]),
+        ]
+    )  # [3, 2]
+    # a flank is "round" once its living members are past the ridge's near face
+    flank_x = jnp.stack([_centroid(apos, aalive & (third == g), apos.mean(0))[0] for g in (0, 2)])
+    flanks_round = jnp.all(flank_x > ridge_x0 - 1.0)
+    past = apos[:, 0] > ridge_x0 - 1.0
+    go = jnp.where(third == 1, flanks_round, past | (flanks_round & (third != 1)))
+    goal = jnp.where(go[:, None], target[None, :], waypoint[third])
+    return _attack(goal)
+
+
+def defense_reference(state: BattleState, scenario: Scenario) -> Orders:
+    """Two groups sized to what comes down each lane, each attack-moving into its lane."""
+    p = scenario.params
+    na = scenario.n_allies
+    apos, aalive = state.pos[:na], state.alive[:na]
+    epos, ealive = _enemy(state, scenario)
+    half = 0.5 * p.size[0]
+    left = ealive & (epos[:, 0] < half)
+    right = ealive & (epos[:, 0] >= half)
+    n_alive = jnp.maximum(ealive.sum(), 1)
+    # the allies with the smallest x form the left group, sized by the left lane's share
+    n_left = jnp.round(aalive.sum() * left.sum() / n_alive)
+    rank = jnp.argsort(jnp.argsort(jnp.where(aalive, apos[:, 0], jnp.inf)))
+    go_left = rank < n_left
+    everyone = _centroid(epos, ealive, apos.mean(0))
+    c_left = _centroid(epos, left, everyone)
+    c_right = _centroid(epos, right, everyone)
+    return _attack(jnp.where(go_left[:, None], c_left[None, :], c_right[None, :]))
+
+
+def hold(state: BattleState, scenario: Scenario) -> Orders:
+    """Every ally holds its position (a do-nothing baseline)."""
+    na = scenario.n_allies
+    return Orders(target=state.pos[:na], stance=jnp.full(na, HOLD, jnp.int32))
+
+
+REFERENCE: dict[str, Controller] = {
+    "flat": flat_reference,
+    "hill": hill_reference,
+    "defense": defense_reference,
+}
+POLICIES = ("blob", "reference", "hold")
+
+
+def get_controller(policy: str, map_name: str) -> Controller:
+    """The scripted allied controller `policy` ('blob' | 'reference' | 'hold') for a map."""
+    if policy == "blob":
+        return blob
+    if policy == "hold":
+        return hold
+    if policy == "reference":
+        if map_name not in REFERENCE:
+            raise ValueError(f"map {map_name!r} has no reference strategy; maps with one: {sorted(REFERENCE)}")
+        return REFERENCE[map_name]
+    raise ValueError(f"policy {policy!r} is unknown; allowed: {', '.join(POLICIES)}")

@@ -1,0 +1,44 @@
+"""Shared fixtures: small scenarios and compiled functions reused across tests (compiles are slow)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from marl_cluster.sim import maps
+from marl_cluster.sim.formations import Block
+from marl_cluster.sim.maps import MapSpec, Squad
+from marl_cluster.sim.types import HOLD, BattleState, Orders
+
+ARENA = MapSpec(
+    name="arena",
+    size=(40.0, 40.0),
+    allies=Block(center=(10.0, 20.0), cols=2),
+    squads=(Squad(Block(center=(30.0, 20.0), cols=2), "hold"),),
+    n_allies=2,
+    n_enemies=2,
+    time_limit_s=120.0,
+    army_jitter=0.0,
+    unit_jitter=0.0,
+)
+
+
+def arena(n_allies: int = 1, n_enemies: int = 1) -> maps.Scenario:
+    """An empty 40x40 map without jitter, for hand-computed cases."""
+    return maps.make_scenario(ARENA, n_allies, n_enemies)
+
+
+def place(scenario: maps.Scenario, positions, stance=None, targets=None) -> BattleState:
+    """A fresh battle with units at `positions` ([U, 2]); by default everyone holds."""
+    s = maps.reset(jax.random.PRNGKey(0), scenario)
+    pos = jnp.asarray(positions, jnp.float32)
+    u = pos.shape[0]
+    stance = jnp.full(u, HOLD, jnp.int32) if stance is None else jnp.asarray(stance, jnp.int32)
+    targets = pos if targets is None else jnp.asarray(targets, jnp.float32)
+    return s.replace(pos=pos, orders=Orders(target=targets, stance=stance))
+
+
+@pytest.fixture(scope="session")
+def duel():
+    return arena(1, 1)
