@@ -15,11 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from marl_cluster.sim import terrain
+from marl_cluster.sim import physics, terrain
 from marl_cluster.sim.formations import Arc, Block, Formation, min_gap
 from marl_cluster.sim.types import ATTACK_MOVE, HOLD, MOVE, RUNNING, BattleState, Orders, SimParams
 from marl_cluster.sim.units import unit_arrays, unit_type
 
+ACQUIRE_RANGE = 9.0  # attack-moving units chase enemies this close, edge to edge
 STANCES = {"move": MOVE, "attack_move": ATTACK_MOVE, "hold": HOLD}
 
 
@@ -189,8 +190,10 @@ def make_scenario(
     goals = np.asarray([s.goal if s.goal is not None else (np.nan, np.nan) for s in spec.squads], np.float32)
     objective = np.asarray(spec.objective if spec.objective else (0.0, 0.0, 0.0), np.float32)
     dt = 1.0 / 16.0
+    units = unit_arrays((spec.unit,) * (na + ne))
     params = SimParams(
-        units=unit_arrays((spec.unit,) * (na + ne)),
+        units=units,
+        pairs=physics.pair_tables(units, na, ACQUIRE_RANGE),
         terrain=jnp.asarray(rects),
         size=jnp.asarray(spec.size, jnp.float32),
         objective=jnp.asarray(objective),

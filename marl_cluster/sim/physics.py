@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from marl_cluster.sim import terrain
 from marl_cluster.sim.types import (
@@ -26,30 +27,28 @@ from marl_cluster.sim.types import (
     SimParams,
     TickInfo,
 )
+from marl_cluster.sim.units import UnitArrays
 
 _READY_EPS = 1e-6
 _MIN_HIT = 0.5  # armor never reduces a hit on health below this
 
 
-def _choose(score: jnp.ndarray, allowed: jnp.ndarray, axis: int) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """One-hot of the lowest `score` among `allowed` along `axis`, and whether any was allowed."""
+def _choose(score: jnp.ndarray, allowed: jnp.ndarray, axis: int):
+    """The lowest `score` among `allowed` along `axis` (ties: lowest index).
+
+    Returns (one-hot [same shape], index [reduced] (== n where nothing is allowed), best score
+    [reduced] (inf where nothing is allowed)). Two plain min-reductions instead of an argmin: XLA's
+    CPU backend vectorises a min over floats or ints, but not the (value, index) pair reduction an
+    argmin needs.
+    """
     masked = jnp.where(allowed, score, jnp.inf)
-    idx = jnp.argmin(masked, axis=axis)
+    best = masked.min(axis=axis, keepdims=True)
     n = score.shape[axis]
-    iota = jnp.arange(n)
-    onehot = (iota[None, :] == idx[:, None]) if axis == 1 else (iota[:, None] == idx[None, :])
-    any_allowed = allowed.any(axis=axis)
-    return onehot & (allowed.any(axis=axis, keepdims=True)), any_allowed
-
-
-def _target_score(rule: str, d2: jnp.ndarray, hp: jnp.ndarray, axis: int) -> jnp.ndarray:
-    """Lower is preferred. `hp` is the targets' health + shield, broadcast along `axis`."""
-    if rule == "closest":
-        return d2
-    if rule == "weakest":  # lowest health + shield, ties broken by distance
-        hp_b = hp[None, :] if axis == 1 else hp[:, None]
-        return hp_b * 1e4 + d2
-    raise ValueError(f"targeting rule {rule!r} is unknown; allowed: 'closest', 'weakest'")
+    iota = jnp.arange(n, dtype=jnp.int32)
+    iota = iota[None, :] if axis == 1 else iota[:, None]
+    first = jnp.where(allowed & (masked == best), iota, n).min(axis=axis, keepdims=True)
+    onehot = iota == first  # never true where nothing is allowed, since then first == n
+    return onehot, jnp.squeeze(first, axis), jnp.squeeze(best, axis)
 
 
 def _apply_hits(
@@ -76,62 +75,89 @@ def _apply_hits(
     return jnp.maximum(new_shield, 0.0), new_health
 
 
+@struct.dataclass
+class PairTables:
+    """Per (ally, enemy) pair constants, precomputed once per scenario."""
+
+    reach2_a: jnp.ndarray  # [A, E] squared centre distance at which the ally reaches the enemy
+    reach2_e: jnp.ndarray  # [A, E] ... at which the enemy reaches the ally
+    dmg_a: jnp.ndarray  # [A, E] one hit, ally on enemy (base + bonus), before shields and armor
+    dmg_e: jnp.ndarray  # [A, E] enemy on ally
+    # [U] how far past reach (in squared distance minus squared reach) an attack-moving unit
+    # still chases, taken against a target of its own radius (exact for one unit type)
+    acquire_margin: jnp.ndarray
+
+
+def pair_tables(u: UnitArrays, n_allies: int, acquire_range: float) -> PairTables:
+    """The `PairTables` of a composition (allies first)."""
+    a, e = slice(0, n_allies), slice(n_allies, None)
+    r_a, r_e = u.radius[a][:, None], u.radius[e][None, :]
+
+    def dmg(att, tgt, transpose):
+        bonus = (u.attributes[tgt][None, :] & u.bonus_attributes[att][:, None]) != 0
+        d = u.damage[att][:, None] + jnp.where(bonus, u.bonus[att][:, None], 0.0)
+        return d.T if transpose else d
+
+    return PairTables(
+        reach2_a=(u.range[a][:, None] + r_a + r_e) ** 2,
+        reach2_e=(u.range[e][None, :] + r_a + r_e) ** 2,
+        dmg_a=dmg(a, e, False),
+        dmg_e=dmg(e, a, True),
+        acquire_margin=(acquire_range + 2 * u.radius) ** 2 - (u.range + 2 * u.radius) ** 2,
+    )
+
+
 def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     """Advance one battle by one tick. A finished battle (outcome != RUNNING) is returned as is."""
-    u = params.units
+    u, pt = params.units, params.pairs
     na = params.n_allies
+    ne = state.pos.shape[0] - na
     pos, alive = state.pos, state.alive
     x, y = pos[:, 0], pos[:, 1]
-    ally_alive, enemy_alive = alive[:na], alive[na:]
 
     # ---- targeting from the start-of-tick state: cross-team squared distances [A, E]
     dx = x[na:][None, :] - x[:na][:, None]
     dy = y[na:][None, :] - y[:na][:, None]
     d2 = dx * dx + dy * dy
-    both = ally_alive[:, None] & enemy_alive[None, :]
-    reach_a = (u.range[:na] + u.radius[:na])[:, None] + u.radius[na:][None, :]  # ally shooting
-    reach_e = (u.range[na:] + u.radius[na:])[None, :] + u.radius[:na][:, None]  # enemy shooting
-    in_range_a = both & (d2 <= reach_a * reach_a)
-    in_range_e = both & (d2 <= reach_e * reach_e)
-
+    both = alive[:na, None] & alive[None, na:]
+    # the closest living enemy relative to reach (plain closest for one unit type) is both the
+    # "closest in range" target and the one an attack-moving unit chases
+    near_a, idx_a, best_a = _choose(d2 - pt.reach2_a, both, 1)
+    near_e, idx_e, best_e = _choose(d2 - pt.reach2_e, both, 0)
+    best = jnp.concatenate([best_a, best_e])
+    in_range = best <= 0.0
+    chase_ok = best <= pt.acquire_margin
+    pick_a, pick_e, tgt_a, tgt_e = near_a, near_e, idx_a, idx_e
     hp = state.health + state.shield
+    if params.ally_targeting == "weakest":  # lowest health + shield in range, ties by distance
+        pick_a, tgt_a, _ = _choose(hp[None, na:] * 1e4 + d2, both & (d2 <= pt.reach2_a), 1)
+    if params.enemy_targeting == "weakest":
+        pick_e, tgt_e, _ = _choose(hp[:na, None] * 1e4 + d2, both & (d2 <= pt.reach2_e), 0)
+
     ready = (state.cooldown <= _READY_EPS) & alive
-    pick_a, has_a = _choose(_target_score(params.ally_targeting, d2, hp[na:], 1), in_range_a, 1)
-    pick_e, has_e = _choose(_target_score(params.enemy_targeting, d2, hp[:na], 0), in_range_e, 0)
-    fire = ready & jnp.concatenate([has_a, has_e])
+    fire = ready & in_range
     hit_a = pick_a & fire[:na, None]  # [A, E] ally a hits enemy e
     hit_e = pick_e & fire[None, na:]  # [A, E] enemy e hits ally a
 
-    # ---- damage, all at once
-    def per_hit(att: slice, tgt: slice) -> jnp.ndarray:
-        bonus = (u.attributes[tgt][None, :] & u.bonus_attributes[att][:, None]) != 0
-        return u.damage[att][:, None] + jnp.where(bonus, u.bonus[att][:, None], 0.0)
-
-    dmg_ae = per_hit(slice(0, na), slice(na, None))  # [A, E] ally → enemy
-    dmg_ea = per_hit(slice(na, None), slice(0, na)).T  # [A, E] enemy → ally
-    # damage received: allies from enemies' hits (reduce over E), enemies from allies' (over A)
-    raw = jnp.concatenate([(hit_e * dmg_ea).sum(1), (hit_a * dmg_ae).sum(0)])
+    # ---- damage, all at once; allies receive from enemies' hits (reduce over E), enemies from
+    # allies' (reduce over A)
+    raw = jnp.concatenate([(hit_e * pt.dmg_e).sum(1), (hit_a * pt.dmg_a).sum(0)])
     n_hits = jnp.concatenate([hit_e.sum(1), hit_a.sum(0)]).astype(jnp.float32)
     shield, health = _apply_hits(state.shield, state.health, u.armor, raw, n_hits)
-    lost = (state.health + state.shield) - (health + shield)
+    lost = hp - (health + shield)
     cooldown = jnp.where(fire, u.cooldown - params.dt, jnp.maximum(state.cooldown - params.dt, 0.0))
 
     # ---- movement, for units still alive that did not fire
     stance = state.orders.stance
     goal = state.orders.target
+    attack = stance == ATTACK_MOVE
     # attack-move: an enemy in weapon range stops the unit, one within acquire range is chased
-    engaged = jnp.concatenate([in_range_a.any(1), in_range_e.any(0)])
-    reach_acq = params.acquire_range + u.radius[:na][:, None] + u.radius[na:][None, :]
-    near, _ = _choose(d2, both & (d2 <= reach_acq * reach_acq), 1)
-    near_e, _ = _choose(d2, both & (d2 <= reach_acq * reach_acq), 0)
-    has_near = jnp.concatenate([near.any(1), near_e.any(0)])
-    near_x = jnp.concatenate([(near * x[na:][None, :]).sum(1), (near_e * x[:na][:, None]).sum(0)])
-    near_y = jnp.concatenate([(near * y[na:][None, :]).sum(1), (near_e * y[:na][:, None]).sum(0)])
-    chase = (stance == ATTACK_MOVE) & has_near
+    chase = attack & chase_ok
+    near = jnp.concatenate([jnp.minimum(idx_a, ne - 1) + na, jnp.minimum(idx_e, na - 1)])
+    near_x, near_y = x[near], y[near]
     gx = jnp.where(chase, near_x, goal[:, 0])
     gy = jnp.where(chase, near_y, goal[:, 1])
-    still_alive = health > 0.0
-    moves = still_alive & ~fire & (stance != HOLD) & ~((stance == ATTACK_MOVE) & engaged)
+    moves = (health > 0.0) & ~fire & (stance != HOLD) & ~(attack & in_range)
     mx, my = gx - x, gy - y
     dist = jnp.sqrt(mx * mx + my * my)
     step = jnp.minimum(u.speed * params.dt, dist)
@@ -139,19 +165,23 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     nx, ny = x + mx * scale, y + my * scale
 
     # ---- soft collisions between units alive after the damage: each overlapping pair is pushed
-    # apart by half its overlap each
-    cx, cy = nx[:, None] - nx[None, :], ny[:, None] - ny[None, :]
-    cd = jnp.sqrt(cx * cx + cy * cy)
-    rr = u.radius[:, None] + u.radius[None, :]
-    idx = jnp.arange(pos.shape[0])
-    pair = still_alive[:, None] & still_alive[None, :] & (idx[:, None] != idx[None, :])
-    overlap = jnp.where(pair, jnp.maximum(rr - cd, 0.0), 0.0)
-    # coincident units separate along x, the lower index to the left, so no direction is NaN
-    tiny = cd < 1e-6
-    ux = jnp.where(tiny, jnp.sign(idx[:, None] - idx[None, :]).astype(jnp.float32), cx / jnp.maximum(cd, 1e-6))
-    uy = jnp.where(tiny, 0.0, cy / jnp.maximum(cd, 1e-6))
-    nx = nx + 0.5 * (overlap * ux).sum(1)
-    ny = ny + 0.5 * (overlap * uy).sum(1)
+    # apart by half its overlap each. Dead units get a negative radius, so they never overlap
+    # anything, and a tiny per-index offset keeps coincident units from having no direction.
+    still_alive = health > 0.0
+    r = jnp.where(still_alive, u.radius, -1e3)
+    jx = nx + jnp.arange(pos.shape[0], dtype=jnp.float32) * 1e-5  # coincident units still part
+    cx, cy = jx[:, None] - jx[None, :], ny[:, None] - ny[None, :]
+    cd = jnp.maximum(jnp.sqrt(cx * cx + cy * cy), 1e-6)
+    iu = jnp.arange(pos.shape[0])
+    push = jnp.where(  # [U, U] overlap / distance, zero on the diagonal
+        iu[:, None] != iu[None, :], jnp.maximum((r[:, None] + r[None, :]) - cd, 0.0) / cd, 0.0
+    )
+    # sum_j push_ij (p_i - p_j) = p_i sum_j push_ij - (push @ p)_i: one [U, U] array and a
+    # matrix product, instead of materialising the x and y differences for two reductions
+    pj = jnp.stack([jx, ny], axis=1)
+    shove = pj * push.sum(1)[:, None] - push @ pj
+    nx = nx + 0.5 * shove[:, 0]
+    ny = ny + 0.5 * shove[:, 1]
 
     # ---- terrain and map bounds
     new_pos = terrain.push_out(pos, jnp.stack([nx, ny], axis=1), u.radius, params.terrain)
@@ -184,7 +214,7 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
         capture=capture,
         outcome=outcome.astype(jnp.int32),
     )
-    shot = jnp.concatenate([jnp.argmax(hit_a, 1) + na, jnp.argmax(hit_e, 0)])
+    shot = jnp.concatenate([tgt_a + na, tgt_e])
     info = TickInfo(
         damage_dealt=lost[na:].sum(),
         damage_taken=lost[:na].sum(),
@@ -194,6 +224,10 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     # a finished battle stays frozen until its owner resets it
     done = state.outcome != RUNNING
     new = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, new)
-    info = jax.tree_util.tree_map(lambda a: jnp.where(done, jnp.zeros_like(a), a), info)
-    info = info.replace(shot_target=jnp.where(done, -1, info.shot_target))
+    info = TickInfo(
+        damage_dealt=jnp.where(done, 0.0, info.damage_dealt),
+        damage_taken=jnp.where(done, 0.0, info.damage_taken),
+        fired=info.fired & ~done,
+        shot_target=jnp.where(done, -1, info.shot_target),
+    )
     return new, info

@@ -6,10 +6,13 @@ scanned over time here; nothing loops over units or battles in Python.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from marl_cluster import parallel
 from marl_cluster.sim import maps, physics
 from marl_cluster.sim.maps import Scenario
 from marl_cluster.sim.scripted import Controller
@@ -64,18 +67,43 @@ def n_decisions(scenario: Scenario, frame_skip: int) -> int:
     return -(-scenario.params.time_limit // frame_skip)
 
 
+def batched_decision_step(
+    state: BattleState, scenario: Scenario, controller: Controller, frame_skip: int, chunk: int = 128
+) -> tuple[BattleState, StepInfo]:
+    """`decision_step` for a [B] batch of battles, `chunk` battles at a time (see `in_chunks`)."""
+    step = jax.vmap(lambda s: decision_step(s, scenario, controller, frame_skip))
+    return parallel.in_chunks(step, state, chunk)
+
+
+def make_play(
+    scenario: Scenario,
+    controller: Controller,
+    n_battles: int,
+    frame_skip: int = 8,
+    chunk: int = 128,
+    devices: list | None = None,
+) -> Callable[[jax.Array], BattleState]:
+    """A jitted `key -> final states [B]` that plays `n_battles` episodes to their end, the battles
+    sharded over `devices` (default: the first local device)."""
+    devices = devices or jax.local_devices()[:1]
+    parallel.check_divisible("n_battles", n_battles, len(devices))
+    n_dec = n_decisions(scenario, frame_skip)
+
+    def run(state):
+        def body(s, _):
+            return batched_decision_step(s, scenario, controller, frame_skip, chunk)[0], None
+
+        return jax.lax.scan(body, state, None, length=n_dec)[0]
+
+    run = parallel.over_devices(run, devices)
+    return jax.jit(lambda key: run(reset_batch(key, scenario, n_battles)))
+
+
 def play_episodes(
     key: jax.Array, scenario: Scenario, controller: Controller, n_battles: int, frame_skip: int = 8
 ) -> BattleState:
-    """Play `n_battles` episodes to their end under `controller`; returns the final states [B]."""
-    state = reset_batch(key, scenario, n_battles)
-    step = jax.vmap(lambda s: decision_step(s, scenario, controller, frame_skip)[0])
-
-    def body(s, _):
-        return step(s), None
-
-    state, _ = jax.lax.scan(body, state, None, length=n_decisions(scenario, frame_skip))
-    return state
+    """Play `n_battles` episodes to their end under `controller` on one device; final states [B]."""
+    return make_play(scenario, controller, n_battles, frame_skip)(key)
 
 
 def record_episode(

@@ -28,11 +28,11 @@ class SimParams:
     """Everything the physics needs that is not state. Arrays may be traced and vmapped."""
 
     units: UnitArrays  # per-unit stats, [U] each
+    pairs: PairTables  # per (ally, enemy) constants, [A, E] each (see physics.pair_tables)
     terrain: jnp.ndarray  # [R, 4] impassable rectangles (x0, y0, x1, y1)
     size: jnp.ndarray  # [2] map width, height
     objective: jnp.ndarray  # [3] (x, y, radius) of the point enemies try to take; radius 0: none
     dt: float = 1.0 / 16.0
-    acquire_range: float = 9.0  # attack-move units chase enemies this close (edge to edge)
     capture_ticks: int = 32  # ticks an objective must be held by enemies alone to count as taken
     time_limit: int = 960  # ticks before a time-out
     n_allies: int = struct.field(pytree_node=False, default=45)

@@ -1,0 +1,48 @@
+"""Shared helpers for the benchmarks: timing, peak memory, and printing a table or JSON lines."""
+
+from __future__ import annotations
+
+import json
+import resource
+import statistics
+import time
+from collections.abc import Callable
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process so far, in MiB (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def time_compiled(run: Callable[[], object], repeats: int) -> tuple[float, list[float]]:
+    """Call `run` once to warm up, then `repeats` times; returns (median s, all timings)."""
+    import jax
+
+    jax.block_until_ready(run())
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def tree_mb(tree) -> float:
+    """Bytes held by the arrays of a pytree, in MiB."""
+    import jax
+
+    return sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(tree)) / 2**20
+
+
+def emit(rows: list[dict], columns: list[tuple[str, str]], as_json: bool) -> None:
+    """Print `rows` as JSON lines or as an aligned table of `columns` ((key, format) pairs)."""
+    if as_json:
+        for r in rows:
+            print(json.dumps(r), flush=True)
+        return
+    head = [k for k, _ in columns]
+    cells = [[format(r[k], f) if f else str(r[k]) for k, f in columns] for r in rows]
+    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(head)]
+    print("  ".join(h.rjust(w) for h, w in zip(head, widths)))
+    for c in cells:
+        print("  ".join(v.rjust(w) for v, w in zip(c, widths)))
