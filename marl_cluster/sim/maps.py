@@ -63,10 +63,16 @@ class MapSpec:
 # --------------------------------------------------------------------------------------- maps
 FLAT = MapSpec(
     name="flat",
-    size=(64.0, 48.0),
-    allies=Block(center=(12.0, 24.0), cols=5),
+    size=(64.0, 64.0),
+    allies=Block(center=(12.0, 32.0), cols=5),
     squads=(
-        Squad(Arc(center=(14.0, 24.0), radius=21.0, start_deg=-75, end_deg=75, rows=2), "attack_move", (12.0, 24.0)),
+        # radius 28: far enough out that an army that turns on one wing meets it before the other
+        # closes; a 45-strong arc still wraps and beats an army that charges its centre
+        Squad(
+            Arc(center=(14.0, 32.0), radius=28.0, start_deg=-75, end_deg=75, rows=2),
+            "attack_move",
+            (12.0, 32.0),
+        ),
     ),
     n_enemies=45,
     time_limit_s=60.0,
@@ -77,10 +83,12 @@ HILL = MapSpec(
     name="hill",
     size=(64.0, 48.0),
     allies=Block(center=(12.0, 24.0), cols=5),
-    squads=(Squad(Arc(center=(35.0, 24.0), radius=8.0, start_deg=-65, end_deg=65, rows=3), "hold"),),
-    n_enemies=36,
+    # the concave is centred inside the passage, so the first ally to come within range there is in
+    # range of the whole front rank at once; the ridge's ends stay open for two flanking routes
+    squads=(Squad(Arc(center=(32.0, 24.0), radius=7.0, start_deg=-52, end_deg=52, rows=6), "hold"),),
+    n_enemies=48,
     terrain=((30.0, 8.0, 34.0, 22.6), (30.0, 25.4, 34.0, 40.0)),
-    time_limit_s=90.0,
+    time_limit_s=60.0,
     description="a ridge with one narrow passage; the enemy holds a concave round the passage exit",
 )
 
@@ -89,11 +97,13 @@ DEFENSE = MapSpec(
     size=(64.0, 64.0),
     allies=Block(center=(32.0, 14.0), cols=5),
     squads=(
-        Squad(Block(center=(10.0, 54.0), cols=4), "attack_move", (32.0, 10.0)),
-        Squad(Block(center=(54.0, 54.0), cols=4), "attack_move", (32.0, 10.0)),
+        Squad(Block(center=(10.0, 53.0), cols=4), "attack_move", (32.0, 10.0)),
+        Squad(Block(center=(54.0, 53.0), cols=4), "attack_move", (32.0, 10.0)),
     ),
-    n_enemies=40,
-    terrain=((27.0, 30.0, 37.0, 64.0),),
+    n_enemies=41,
+    # the divider reaches down to y=27, close to the allies: an army that walks at the enemy centroid
+    # meets it early and gets caught between the lanes
+    terrain=((27.0, 27.0, 37.0, 64.0),),
     split=(0.2, 0.8),
     objective=(32.0, 10.0, 4.0),
     time_limit_s=60.0,

@@ -107,6 +107,37 @@ def pair_tables(u: UnitArrays, n_allies: int, acquire_range: float) -> PairTable
     )
 
 
+def _collide(x, y, mx, my, r, step):
+    """Moves with soft collisions, from the start-of-tick positions, in one pass over all pairs.
+
+    x, y: [U] positions; mx, my: [U] intended moves; r: [U] radii (negative: touches nothing);
+    step: [U] the most each unit moves in a tick. Returns the new x, y ([U] each).
+      * A unit does not walk into a unit it nearly touches (gap below both units' steps): that
+        part of its move is projected away, so crowds and chokes cannot be squeezed together.
+      * Every overlapping pair is pushed apart by half its overlap each.
+    Sums over neighbours are matrix products, sum_j w_ij (p_j - p_i) = (w @ p)_i - p_i sum_j w_ij,
+    so only the [U, U] weights are materialised.
+    """
+    iu = jnp.arange(x.shape[0])
+    off_diag = iu[:, None] != iu[None, :]
+    jx = x + iu.astype(jnp.float32) * 1e-5  # coincident units still get a direction
+    cx, cy = jx[None, :] - jx[:, None], y[None, :] - y[:, None]  # p_j - p_i
+    d2 = jnp.maximum(cx * cx + cy * cy, 1e-12)
+    d = jnp.sqrt(d2)
+    rr = r[:, None] + r[None, :]
+    push = jnp.where(off_diag, jnp.maximum(rr - d, 0.0) / d, 0.0)  # overlap / distance
+    toward = mx[:, None] * cx + my[:, None] * cy  # m_i . (p_j - p_i)
+    reach = rr + step[:, None] + step[None, :]
+    block = jnp.where(off_diag & (d < reach) & (toward > 0.0), toward / d2, 0.0)
+    p = jnp.stack([jx, y], axis=1)
+    away = p * push.sum(1)[:, None] - push @ p  # sum_j push_ij (p_i - p_j)
+    along = block @ p - p * block.sum(1)[:, None]  # sum_j block_ij (p_j - p_i)
+    nmx, nmy = mx - along[:, 0], my - along[:, 1]
+    keep = nmx * mx + nmy * my > 0.0  # several blockers can over-correct: never walk backwards
+    return (x + jnp.where(keep, nmx, 0.0) + 0.5 * away[:, 0],
+            y + jnp.where(keep, nmy, 0.0) + 0.5 * away[:, 1])
+
+
 def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     """Advance one battle by one tick. A finished battle (outcome != RUNNING) is returned as is."""
     u, pt = params.units, params.pairs
@@ -160,34 +191,19 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     moves = (health > 0.0) & ~fire & (stance != HOLD) & ~(attack & in_range)
     mx, my = gx - x, gy - y
     dist = jnp.sqrt(mx * mx + my * my)
-    step = jnp.minimum(u.speed * params.dt, dist)
-    scale = jnp.where(moves & (dist > 1e-6), step / jnp.maximum(dist, 1e-6), 0.0)
-    nx, ny = x + mx * scale, y + my * scale
-
-    # ---- soft collisions between units alive after the damage: each overlapping pair is pushed
-    # apart by half its overlap each. Dead units get a negative radius, so they never overlap
-    # anything, and a tiny per-index offset keeps coincident units from having no direction.
+    max_step = u.speed * params.dt
+    scale = jnp.where(moves & (dist > 1e-6), jnp.minimum(max_step, dist) / jnp.maximum(dist, 1e-6), 0.0)
     still_alive = health > 0.0
-    r = jnp.where(still_alive, u.radius, -1e3)
-    jx = nx + jnp.arange(pos.shape[0], dtype=jnp.float32) * 1e-5  # coincident units still part
-    cx, cy = jx[:, None] - jx[None, :], ny[:, None] - ny[None, :]
-    cd = jnp.maximum(jnp.sqrt(cx * cx + cy * cy), 1e-6)
-    iu = jnp.arange(pos.shape[0])
-    push = jnp.where(  # [U, U] overlap / distance, zero on the diagonal
-        iu[:, None] != iu[None, :], jnp.maximum((r[:, None] + r[None, :]) - cd, 0.0) / cd, 0.0
-    )
-    # sum_j push_ij (p_i - p_j) = p_i sum_j push_ij - (push @ p)_i: one [U, U] array and a
-    # matrix product, instead of materialising the x and y differences for two reductions
-    pj = jnp.stack([jx, ny], axis=1)
-    shove = pj * push.sum(1)[:, None] - push @ pj
-    nx = nx + 0.5 * shove[:, 0]
-    ny = ny + 0.5 * shove[:, 1]
+    r = jnp.where(still_alive, u.radius, -1e3)  # dead units touch nothing
+    # slide the intended move along walls first, so neighbours block the move it really makes
+    sx, sy = terrain.push_out_xy(x, y, x + mx * scale, y + my * scale, u.radius, params.terrain)
+    nx, ny = _collide(x, y, sx - x, sy - y, r, max_step)
 
-    # ---- terrain and map bounds
-    new_pos = terrain.push_out(pos, jnp.stack([nx, ny], axis=1), u.radius, params.terrain)
-    lo = u.radius[:, None]
-    new_pos = jnp.clip(new_pos, lo, params.size[None, :] - lo)
-    new_pos = jnp.where(still_alive[:, None], new_pos, pos)
+    # ---- terrain (again: collision pushes may press into it) and map bounds
+    nx, ny = terrain.push_out_xy(x, y, nx, ny, u.radius, params.terrain)
+    nx = jnp.clip(nx, u.radius, params.size[0] - u.radius)
+    ny = jnp.clip(ny, u.radius, params.size[1] - u.radius)
+    new_pos = jnp.where(still_alive[:, None], jnp.stack([nx, ny], axis=1), pos)
 
     # ---- outcome
     allies_left = still_alive[:na].any()

@@ -21,6 +21,8 @@ def _to_numpy(tree):
 
 def draw_frame(ax, scenario: Scenario, state: BattleState, info: TickInfo | None, title: str = "") -> None:
     """Draw one battle state (unbatched, NumPy or JAX leaves) onto a matplotlib axis."""
+    from matplotlib.collections import EllipseCollection, LineCollection
+    from matplotlib.colors import to_rgba
     from matplotlib.patches import Circle, Rectangle
 
     state, info = _to_numpy(state), _to_numpy(info) if info is not None else None
@@ -42,18 +44,23 @@ def draw_frame(ax, scenario: Scenario, state: BattleState, info: TickInfo | None
     u = p.units
     frac = (state.health + state.shield) / (np.asarray(u.max_health) + np.asarray(u.max_shield))
     alive = state.health > 0
-    radius = np.asarray(u.radius)
-    if info is not None:
-        for i in np.flatnonzero(info.fired):
-            j = info.shot_target[i]
-            c = ALLY if i < na else ENEMY
-            ax.plot([state.pos[i, 0], state.pos[j, 0]], [state.pos[i, 1], state.pos[j, 1]], color=c, lw=0.6, alpha=0.7)
-    for i in range(len(alive)):
-        c = ALLY if i < na else ENEMY
-        if not alive[i]:
-            ax.plot(*state.pos[i], marker="x", color=c, alpha=0.25, ms=3)
-            continue
-        ax.add_patch(Circle(tuple(state.pos[i]), radius[i], color=c, alpha=0.35 + 0.65 * float(frac[i])))
+    diam = 2 * np.asarray(u.radius)
+    team = np.arange(len(alive)) >= na
+    if info is not None and info.fired.any():
+        src = np.flatnonzero(info.fired)
+        segs = np.stack([state.pos[src], state.pos[info.shot_target[src]]], axis=1)
+        colors = [ENEMY if i >= na else ALLY for i in src]
+        ax.add_collection(LineCollection(segs, colors=colors, linewidths=0.6, alpha=0.7))
+    dead = ~alive
+    if dead.any():
+        ax.scatter(state.pos[dead, 0], state.pos[dead, 1], marker="x", s=6, alpha=0.25,
+                   c=np.where(team[dead], ENEMY, ALLY))
+    if alive.any():
+        rgba = np.array([to_rgba(ENEMY if t else ALLY) for t in team[alive]])
+        rgba[:, 3] = 0.3 + 0.7 * frac[alive]  # fainter as health + shield drop
+        ax.add_collection(EllipseCollection(diam[alive], diam[alive], np.zeros(alive.sum()), units="xy",
+                                            offsets=state.pos[alive], offset_transform=ax.transData,
+                                            facecolors=rgba, edgecolors="none"))
     t = int(state.tick) * float(p.dt)
     n_a, n_e = int(alive[:na].sum()), int(alive[na:].sum())
     status = OUTCOME_NAMES[int(state.outcome)]

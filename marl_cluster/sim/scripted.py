@@ -18,7 +18,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 
 from marl_cluster.sim.maps import Scenario
-from marl_cluster.sim.types import ATTACK_MOVE, HOLD, BattleState, Orders
+from marl_cluster.sim.types import ATTACK_MOVE, HOLD, MOVE, BattleState, Orders
 
 Controller = Callable[[BattleState, Scenario], Orders]  # returns orders for the allies only, [A]
 
@@ -50,41 +50,48 @@ def blob(state: BattleState, scenario: Scenario) -> Orders:
 def flat_reference(state: BattleState, scenario: Scenario) -> Orders:
     """Hit one wing of the arc with the whole army, then the other.
 
-    The arc is spawned in order of angle, so its first half is the lower wing.
+    The arc is spawned in order of angle, so its first half is the lower wing. While more than two of
+    the lower wing live, the army attack-moves at the lowest of them, the wing's outer end, so it
+    rolls the wing up from its tip away from the upper wing; then it attack-moves at the centroid of
+    whatever is left.
     """
     epos, ealive = _enemy(state, scenario)
     na, ne = scenario.n_allies, scenario.n_enemies
-    lower = jnp.arange(ne) < ne // 2
-    first = _centroid(epos, ealive & lower, _centroid(epos, ealive, state.pos[:na].mean(0)))
-    return _attack(jnp.broadcast_to(first, (na, 2)))
+    wing = ealive & (jnp.arange(ne) < ne // 2)
+    tip = epos[jnp.argmin(jnp.where(wing, epos[:, 1], jnp.inf))]
+    rest = _centroid(epos, ealive, state.pos[:na].mean(0))
+    target = jnp.where(wing.sum() > 2, tip, rest)
+    return _attack(jnp.broadcast_to(target, (na, 2)))
 
 
 def hill_reference(state: BattleState, scenario: Scenario) -> Orders:
-    """Three groups: two go round the ridge's ends, the third waits, then all strike together."""
+    """Three groups: two walk round the ridge's ends, the third waits, then all strike together.
+
+    The top and bottom thirds of the block each walk (without stopping to fight) to a point off
+    their end of the ridge on the near side, then to one on the far side; the middle third waits
+    out of range in front of the passage. Once both flanks are round, everyone attack-moves to the
+    centroid of the living enemies, the middle third through the passage.
+    """
     p = scenario.params
     na = scenario.n_allies
     apos, aalive = state.pos[:na], state.alive[:na]
     epos, ealive = _enemy(state, scenario)
     target = _centroid(epos, ealive, apos.mean(0))
     third = jnp.arange(na) * 3 // na  # 0 top rows, 1 middle, 2 bottom
-    ridge_x0 = p.terrain[:, 0].min()
-    ridge_x1 = p.terrain[:, 2].max()
+    x0, x1 = p.terrain[:, 0].min(), p.terrain[:, 2].max()
     top_end, bottom_end = p.terrain[:, 3].max(), p.terrain[:, 1].min()
-    mid_x = 0.5 * (ridge_x0 + ridge_x1)
-    waypoint = jnp.stack(
-        [
-            jnp.stack([mid_x, 0.5 * (top_end + p.size[1])]),
-            jnp.stack([ridge_x0 - 6.0, 0.5 * (top_end + bottom_end)]),
-            jnp.stack([mid_x, 0.5 * bottom_end]),
-        ]
-    )  # [3, 2]
-    # a flank is "round" once its living members are past the ridge's near face
+    lane_y = jnp.stack([0.5 * (top_end + p.size[1]), 0.5 * (top_end + bottom_end), 0.5 * bottom_end])
+    near = jnp.stack([jnp.full(3, x0 - 2.0), lane_y], axis=1)  # [3, 2] off each end, near side
+    far = jnp.stack([jnp.full(3, x1 + 4.0), lane_y], axis=1)  # ... far side
+    wait = jnp.stack([x0 - 6.0, lane_y[1]])
+    # a flank is round once its living members are, on average, level with the far face
     flank_x = jnp.stack([_centroid(apos, aalive & (third == g), apos.mean(0))[0] for g in (0, 2)])
-    flanks_round = jnp.all(flank_x > ridge_x0 - 1.0)
-    past = apos[:, 0] > ridge_x0 - 1.0
-    go = jnp.where(third == 1, flanks_round, past | (flanks_round & (third != 1)))
-    goal = jnp.where(go[:, None], target[None, :], waypoint[third])
-    return _attack(goal)
+    go = jnp.all(flank_x > x1 - 1.0)
+    leg = jnp.where((apos[:, 0] < x0 - 2.5)[:, None], near[third], far[third])
+    waypoint = jnp.where((third == 1)[:, None], wait[None, :], leg)
+    goal = jnp.where(go, target[None, :], waypoint)
+    stance = jnp.where(go, ATTACK_MOVE, MOVE).astype(jnp.int32)
+    return Orders(target=goal, stance=jnp.broadcast_to(stance, (na,)))
 
 
 def defense_reference(state: BattleState, scenario: Scenario) -> Orders:

@@ -33,13 +33,21 @@ def push_out(
     """Move every centre in `new` out of every inflated rectangle, towards the side of `old`.
 
     old, new: [U, 2] centres at the start and end of the tick; radius: [U]; rects: [R, 4].
-    Returns [U, 2]. `old` is assumed outside (an invariant of the simulator); if it is not, the
-    unit leaves by the nearest side.
+    Returns [U, 2]. See `push_out_xy`.
     """
-    x, y = new[:, 0], new[:, 1]
-    ox, oy = old[:, 0], old[:, 1]
+    x, y = push_out_xy(old[:, 0], old[:, 1], new[:, 0], new[:, 1], radius, rects)
+    return jnp.stack([x, y], axis=1)
+
+
+def push_out_xy(ox, oy, x, y, radius, rects):
+    """`push_out` on separate coordinate arrays (all [U]); returns the new (x, y).
+
+    `old` is assumed outside (an invariant of the simulator); if it is not, the unit leaves by
+    the nearest side.
+    """
     for i in range(rects.shape[0]):  # R is a small static number
-        x0, y0, x1, y1 = rects[i, 0] - radius, rects[i, 1] - radius, rects[i, 2] + radius, rects[i, 3] + radius
+        x0, y0 = rects[i, 0] - radius, rects[i, 1] - radius
+        x1, y1 = rects[i, 2] + radius, rects[i, 3] + radius
         is_in = (x > x0) & (x < x1) & (y > y0) & (y < y1)
         # distance to push to each side, and whether the unit came from that side
         pens = jnp.stack([x - x0, x1 - x, y - y0, y1 - y])  # [4, U]
@@ -48,4 +56,4 @@ def push_out(
         side = jnp.argmin(jnp.where(came, pens, jnp.inf), axis=0)
         x = jnp.where(is_in & (side == 0), x0, jnp.where(is_in & (side == 1), x1, x))
         y = jnp.where(is_in & (side == 2), y0, jnp.where(is_in & (side == 3), y1, y))
-    return jnp.stack([x, y], axis=1)
+    return x, y
