@@ -4,6 +4,7 @@ raises a ValueError that names the field, the value and what is allowed."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 
 def check_int(cls: str, field: str, value, lo: int | None = 1, hi: int | None = None) -> None:
@@ -70,8 +71,9 @@ class SimConfig:
         check_int("SimConfig", "frame_skip", self.frame_skip)
         check_choice("SimConfig", "ally_targeting", self.ally_targeting, ("closest", "weakest"))
         check_choice("SimConfig", "enemy_targeting", self.enemy_targeting, ("closest", "weakest"))
-        self.scenario()  # raises if the map cannot place the requested armies
+        _ = self.scenario  # raises if the map cannot place the requested armies
 
+    @functools.cached_property
     def scenario(self):
         """The validated `Scenario` for this configuration."""
         from marl_cluster.sim.maps import make_scenario
@@ -83,3 +85,128 @@ class SimConfig:
             ally_targeting=self.ally_targeting,
             enemy_targeting=self.enemy_targeting,
         )
+
+
+DECOMPOSITIONS = ("kmeans", "independent", "grid")
+STANCE_NAMES = ("move", "attack_move")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The decision-level environment: how the army is grouped, seen and commanded.
+
+    One decision = cluster the living allies into groups -> observe -> each group gets a 2-D move
+    in [-1, 1]^2 -> every member walks to `center + action_scale * action` for `sim.frame_skip`
+    world ticks. `decomposition='independent'` makes every ally its own group (k = n_allies).
+    """
+
+    sim: SimConfig = SimConfig()
+    decomposition: str = "kmeans"
+    k: int = 4
+    kmeans_iters: int = 10
+    resolution: int = 32  # square observation images, R x R (the paper: 84)
+    action_scale: float = 8.0  # the paper's "constant coefficient" c, in cells
+    terrain_channel: bool = False  # add impassable terrain as a third global channel
+    stance: str = "move"  # how members follow the group target (see sim.types)
+    win_bonus: float = 1.0
+    loss_penalty: float = 1.0
+    timeout_penalty: float = 0.5
+
+    def __post_init__(self):
+        c = "EnvConfig"
+        if not isinstance(self.sim, SimConfig):
+            raise ValueError(f"{c}.sim must be a SimConfig, got {type(self.sim).__name__}")
+        check_choice(c, "decomposition", self.decomposition, DECOMPOSITIONS)
+        n_allies = self.sim.scenario.n_allies
+        if self.decomposition != "independent":
+            check_int(c, "k", self.k, 1, n_allies)
+        check_int(c, "kmeans_iters", self.kmeans_iters, 1)
+        check_int(c, "resolution", self.resolution, 8, 512)
+        check_float(c, "action_scale", self.action_scale, 0.0, lo_open=True)
+        check_choice(c, "stance", self.stance, STANCE_NAMES)
+        for f in ("win_bonus", "loss_penalty", "timeout_penalty"):
+            check_float(c, f, getattr(self, f), 0.0)
+
+    @property
+    def n_groups(self) -> int:
+        """Groups per battle: k, or one per ally for the independent decomposition."""
+        return self.sim.scenario.n_allies if self.decomposition == "independent" else self.k
+
+
+PRESET_NAMES = ("paper", "fast", "smoke")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """PPO on the decision-level environment. `env.resolution` must match the preset's."""
+
+    env: EnvConfig = EnvConfig()
+    preset: str = "fast"
+    n_steps: int = 16  # decisions per battle per rollout
+    total_steps: int = 2_000_000  # environment decisions (battles x decisions) to train for
+    n_epochs: int = 4
+    n_minibatches: int = 4
+    lr: float = 3e-4
+    anneal_lr: bool = True
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.01
+    max_grad_norm: float = 0.5
+    updates_per_chunk: int = 10  # updates fused into one jitted call between host logs
+    seed: int = 0
+    n_seeds: int = 1
+
+    def __post_init__(self):
+        c = "TrainConfig"
+        check_choice(c, "preset", self.preset, PRESET_NAMES)
+        from marl_cluster.agents.networks import PRESETS
+
+        want = PRESETS[self.preset].resolution
+        if self.env.resolution != want:
+            raise ValueError(
+                f"{c}.env.resolution must be {want} for preset {self.preset!r}, got {self.env.resolution}"
+            )
+        for f in ("n_steps", "total_steps", "n_epochs", "n_minibatches", "updates_per_chunk", "n_seeds"):
+            check_int(c, f, getattr(self, f))
+        check_int(c, "seed", self.seed, 0)
+        check_float(c, "lr", self.lr, 0.0, lo_open=True)
+        check_float(c, "gamma", self.gamma, 0.0, 1.0)
+        check_float(c, "gae_lambda", self.gae_lambda, 0.0, 1.0)
+        check_float(c, "clip_eps", self.clip_eps, 0.0, lo_open=True)
+        for f in ("vf_coef", "ent_coef", "max_grad_norm"):
+            check_float(c, f, getattr(self, f), 0.0)
+        batch = self.env.sim.n_battles * self.n_steps
+        if batch % self.n_minibatches:
+            raise ValueError(
+                f"{c}.n_minibatches={self.n_minibatches} must divide the rollout batch "
+                f"(n_battles {self.env.sim.n_battles} x n_steps {self.n_steps} = {batch})"
+            )
+        if self.n_updates < 1:
+            raise ValueError(
+                f"{c}.total_steps={self.total_steps} is less than one rollout "
+                f"({self.steps_per_update} decisions); raise total_steps"
+            )
+
+    @property
+    def steps_per_update(self) -> int:
+        """Environment decisions per PPO update (battles x rollout length)."""
+        return self.env.sim.n_battles * self.n_steps
+
+    @property
+    def n_updates(self) -> int:
+        return self.total_steps // self.steps_per_update
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n_updates // self.updates_per_chunk)
+
+
+def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwargs) -> TrainConfig:
+    """A `TrainConfig` with the preset's image resolution filled in."""
+    from marl_cluster.agents.networks import PRESETS
+
+    sim_kwargs = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in SimConfig.__dataclass_fields__}
+    env = EnvConfig(sim=SimConfig(map=map_name, **sim_kwargs), resolution=PRESETS[preset].resolution, **env_kwargs)
+    return TrainConfig(env=env, preset=preset)

@@ -1,0 +1,174 @@
+"""The actor-critic of the paper's Table 1 as a Flax module, with three presets.
+
+Per group: local image (that group's members) ++ global image -> a conv encoder shared by all
+groups -> dense layers -> a bidirectional LSTM across the G groups (the groups' "communication")
+-> dense layers -> Dense(4) + tanh per group. We read the 4 outputs as the location and scale of a
+2-D tanh-Gaussian move (brax's `NormalTanhDistribution`): the move is tanh(N(loc, softplus(scale)
++ min_std)), a point in [-1, 1]^2. The critic is centralised: a masked mean of the Bi-LSTM
+outputs plus an MLP over every unit's position and health.
+
+Masking: the Bi-LSTM skips dead or empty groups (their step leaves the carry unchanged), and
+pooled and output values ignore them, so a dead group's input changes nothing else.
+
+Presets (`PRESETS`): `paper` is Table 1 (84 x 84 images, BatchNorm where the table has it);
+`fast` is the CPU-sized default (32 x 32, smaller widths, LayerNorm); `smoke` is tiny, for tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from marl_cluster.control.observe import Observation
+
+
+@dataclasses.dataclass(frozen=True)
+class NetConfig:
+    """Widths of the actor-critic. `norm`: 'batch' (Table 1), 'layer' or 'none'."""
+
+    resolution: int
+    conv: tuple[tuple[int, int, int], ...]  # (features, kernel, stride) per conv layer
+    pool: tuple[bool, ...]  # 2x2 average pool after each conv layer
+    conv_norm: tuple[bool, ...]  # normalisation after each conv layer
+    pre: tuple[int, ...]  # dense widths before the Bi-LSTM
+    pre_norm: tuple[bool, ...]
+    lstm: int  # hidden size of each direction
+    post: tuple[int, ...]  # dense widths after the Bi-LSTM
+    post_norm: tuple[bool, ...]
+    critic: tuple[int, ...]  # widths of the centralised value MLP
+    norm: str = "layer"
+
+
+PRESETS: dict[str, NetConfig] = {
+    "paper": NetConfig(
+        resolution=84,
+        conv=((16, 4, 1), (16, 3, 1), (16, 3, 1)),
+        pool=(True, True, False),
+        conv_norm=(False, False, True),
+        pre=(600, 300),
+        pre_norm=(True, False),
+        lstm=300,
+        post=(300, 150, 150),
+        post_norm=(True, True, True),
+        critic=(300, 150),
+        norm="batch",
+    ),
+    "fast": NetConfig(
+        resolution=32,
+        conv=((16, 4, 2), (16, 3, 2)),
+        pool=(False, False),
+        conv_norm=(False, False),
+        pre=(128,),
+        pre_norm=(True,),
+        lstm=64,
+        post=(64,),
+        post_norm=(False,),
+        critic=(128, 64),
+        norm="layer",
+    ),
+    "smoke": NetConfig(
+        resolution=16,
+        conv=((8, 3, 2),),
+        pool=(False,),
+        conv_norm=(False,),
+        pre=(32,),
+        pre_norm=(False,),
+        lstm=16,
+        post=(16,),
+        post_norm=(False,),
+        critic=(32,),
+        norm="layer",
+    ),
+}
+
+
+class _Norm(nn.Module):
+    kind: str
+
+    @nn.compact
+    def __call__(self, x, train: bool):
+        if self.kind == "batch":
+            return nn.BatchNorm(use_running_average=not train, momentum=0.99)(x)
+        if self.kind == "layer":
+            return nn.LayerNorm()(x)
+        return x
+
+
+class _MaskedLSTM(nn.Module):
+    """One direction of an LSTM over the group axis that skips masked steps."""
+
+    hidden: int
+    reverse: bool = False
+
+    @nn.compact
+    def __call__(self, x, mask):  # x [G, F], mask [G]
+        cell = nn.OptimizedLSTMCell(self.hidden)
+        carry = cell.initialize_carry(jax.random.PRNGKey(0), x[0].shape)
+
+        def body(cell, carry, inp):
+            xt, mt = inp
+            new, y = cell(carry, xt)
+            carry = jax.tree_util.tree_map(lambda a, b: jnp.where(mt, a, b), new, carry)
+            return carry, jnp.where(mt, y, 0.0)
+
+        scan = nn.scan(body, variable_broadcast="params", split_rngs={"params": False}, reverse=self.reverse)
+        _, ys = scan(cell, carry, (x, mask))
+        return ys
+
+
+class ActorCritic(nn.Module):
+    """obs (one battle) -> (logits [G, 4] for a NormalTanhDistribution, value [])."""
+
+    cfg: NetConfig
+
+    @nn.compact
+    def __call__(self, obs: Observation, train: bool = False):
+        c = self.cfg
+        g = obs.local.shape[0]
+        world = jnp.broadcast_to(obs.world[None], (g,) + obs.world.shape)
+        x = jnp.concatenate([obs.local, world], axis=-1)  # [G, R, R, 1 + C]
+        for (feat, kern, stride), pool, norm in zip(c.conv, c.pool, c.conv_norm):
+            x = nn.Conv(feat, (kern, kern), strides=(stride, stride), padding="SAME")(x)
+            if norm:
+                x = _Norm(c.norm)(x, train)
+            x = nn.relu(x)
+            if pool:
+                x = nn.avg_pool(x, (2, 2), strides=(2, 2))
+        x = x.reshape(g, -1)
+        x = jnp.concatenate([x, obs.centers], axis=-1)  # where the group is, for its move
+        for width, norm in zip(c.pre, c.pre_norm):
+            x = nn.Dense(width)(x)
+            if norm:
+                x = _Norm(c.norm)(x, train)
+            x = nn.relu(x)
+        mask = obs.mask
+        fwd = _MaskedLSTM(c.lstm)(x, mask)
+        bwd = _MaskedLSTM(c.lstm, reverse=True)(x, mask)
+        h = jnp.concatenate([fwd, bwd], axis=-1)  # [G, 2 * lstm]
+        y = h
+        for width, norm in zip(c.post, c.post_norm):
+            y = nn.Dense(width)(y)
+            if norm:
+                y = _Norm(c.norm)(y, train)
+            y = nn.relu(y)
+        logits = jnp.tanh(nn.Dense(4, kernel_init=nn.initializers.orthogonal(0.01))(y))
+        logits = jnp.where(mask[:, None], logits, 0.0)
+
+        # centralised critic: masked mean of the groups' Bi-LSTM outputs + every unit's state
+        n = jnp.maximum(mask.sum(), 1)
+        pooled = jnp.where(mask[:, None], h, 0.0).sum(0) / n
+        v = jnp.concatenate([pooled, obs.units.reshape(-1)])
+        for width in c.critic:
+            v = nn.relu(nn.Dense(width)(v))
+        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(v)[0]
+        return logits, value
+
+
+def action_distribution():
+    """The per-group move distribution over the network's 4 outputs (brax's tanh-Gaussian)."""
+    from brax.training.distribution import NormalTanhDistribution
+
+    return NormalTanhDistribution(event_size=2)

@@ -1,0 +1,239 @@
+"""The decision-level environment: one step = execute the groups' moves -> `frame_skip` world ticks
+-> cluster the survivors -> observe.
+
+Gymnax-style pure functions on explicit params (`reset(key, params)`, `step(key, state, actions,
+params)`) for one battle, to be vmapped over battles, plus `BraxClusterEnv`, an adapter to brax's
+`Env` interface so brax's training wrappers (vmap, episode, auto-reset) can drive it.
+
+Observation: `control.observe.Observation` (G groups, R x R images). Action: [G, 2] in [-1, 1]^2,
+one move per group (ignored for empty groups). Reward per decision: (damage dealt - damage taken)
+/ the enemy army's total health, + `win_bonus` on a win, - `loss_penalty` on a loss,
+- `timeout_penalty` on a time-out.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from marl_cluster.config import EnvConfig
+from marl_cluster.control import decompose, execute, observe
+from marl_cluster.control.decompose import Groups
+from marl_cluster.control.observe import Observation
+from marl_cluster.sim import maps, rollout
+from marl_cluster.sim.maps import Scenario
+from marl_cluster.sim.types import ATTACK_MOVE, LOSS, MOVE, RUNNING, TIMEOUT, WIN, BattleState
+
+STANCE = {"move": MOVE, "attack_move": ATTACK_MOVE}
+
+
+@struct.dataclass
+class EnvParams:
+    """Traced parameters: the scenario and what is derived from it once."""
+
+    scenario: Scenario
+    terrain: jnp.ndarray  # [R, R] terrain coverage image (used only with terrain_channel)
+    enemy_health: jnp.ndarray  # [] the enemy army's total health + shields, the reward's scale
+
+
+@struct.dataclass
+class EnvState:
+    """One battle between decisions."""
+
+    battle: BattleState
+    groups: Groups  # the groups the next actions are for
+    episode_return: jnp.ndarray  # [] float32 so far
+    episode_length: jnp.ndarray  # [] int32 decisions so far
+
+
+@struct.dataclass
+class EnvInfo:
+    """Per-decision diagnostics. The episode_* fields are the finished episode's when done."""
+
+    done: jnp.ndarray  # [] bool
+    win: jnp.ndarray  # [] bool, only ever true on the decision that ends the episode
+    loss: jnp.ndarray
+    timeout: jnp.ndarray
+    damage_dealt: jnp.ndarray  # [] this decision
+    damage_taken: jnp.ndarray
+    episode_return: jnp.ndarray
+    episode_length: jnp.ndarray
+    allies_alive: jnp.ndarray  # [] int32 at the end of the decision
+
+
+class ClusterEnv:
+    """The hierarchical environment for one `EnvConfig` (static: shapes, names, constants)."""
+
+    def __init__(self, config: EnvConfig):
+        self.config = config
+        self.scenario = config.sim.scenario
+        self.n_groups = config.n_groups
+        size = tuple(float(v) for v in self.scenario.params.size)
+        self._decompose = decompose.make_decompose(config.decomposition, config.k, config.kmeans_iters, size)
+        self._stance = STANCE[config.stance]
+
+    # ------------------------------------------------------------------ params and spaces
+    def default_params(self) -> EnvParams:
+        sc = self.scenario
+        u = sc.params.units
+        na = sc.n_allies
+        img = observe.terrain_image(sc.params.terrain, sc.params.size, self.config.resolution)
+        return EnvParams(
+            scenario=sc,
+            terrain=jnp.asarray(img),
+            enemy_health=(u.max_health[na:] + u.max_shield[na:]).sum(),
+        )
+
+    @property
+    def action_shape(self) -> tuple[int, int]:
+        return (self.n_groups, 2)
+
+    @property
+    def n_world_channels(self) -> int:
+        return 3 if self.config.terrain_channel else 2
+
+    # ------------------------------------------------------------------ pieces
+    def cluster(self, key, battle: BattleState, prev: Groups | None) -> Groups:
+        """Group the living allies (warm-started from `prev` where the method uses it)."""
+        na = self.scenario.n_allies
+        return self._decompose(key, battle.pos[:na], battle.alive[:na], prev)
+
+    def observe(self, battle: BattleState, groups: Groups, params: EnvParams) -> Observation:
+        """The observation of a battle and its groups."""
+        return self.observe_arrays(battle.pos, battle.health, battle.shield, groups, params)
+
+    def observe_arrays(self, pos, health, shield, groups: Groups, params: EnvParams) -> Observation:
+        """`observe` from the few arrays it needs ([U, 2], [U], [U]), so a rollout buffer can keep
+        just those and re-rasterise in the update."""
+        u = params.scenario.params.units
+        frac = observe.health_fraction(health, shield, u.max_health, u.max_shield)
+        terrain = params.terrain if self.config.terrain_channel else None
+        return observe.observe(
+            pos, frac, groups, self.scenario.n_allies, params.scenario.params.size, self.config.resolution, terrain
+        )
+
+    # ------------------------------------------------------------------ gymnax-style API
+    def reset(self, key: jax.Array, params: EnvParams) -> tuple[Observation, EnvState]:
+        """A fresh battle, clustered (cold start) and observed."""
+        k_battle, k_cluster = jax.random.split(key)
+        battle = maps.reset(k_battle, params.scenario)
+        groups = self.cluster(k_cluster, battle, None)
+        state = EnvState(
+            battle=battle,
+            groups=groups,
+            episode_return=jnp.zeros((), jnp.float32),
+            episode_length=jnp.zeros((), jnp.int32),
+        )
+        return self.observe(battle, groups, params), state
+
+    def step_env(self, key, state: EnvState, actions, params: EnvParams):
+        """One decision without auto-reset: (obs, state, reward, done, info)."""
+        sc = params.scenario
+        na = self.scenario.n_allies
+        battle = state.battle
+        orders = execute.execute(
+            state.groups, actions, battle.pos[:na], self.config.action_scale, sc.params.size, self._stance
+        )
+        battle = rollout.set_ally_orders(battle, orders, na)
+        battle, ticks = rollout.run_ticks(battle, sc, self.config.sim.frame_skip)
+        groups = self.cluster(key, battle, state.groups)
+        out = battle.outcome
+        was_running = state.battle.outcome == RUNNING
+        win = was_running & (out == WIN)
+        loss = was_running & (out == LOSS)
+        timeout = was_running & (out == TIMEOUT)
+        c = self.config
+        reward = (ticks.damage_dealt - ticks.damage_taken) / params.enemy_health
+        reward = reward + c.win_bonus * win - c.loss_penalty * loss - c.timeout_penalty * timeout
+        done = out != RUNNING
+        ep_ret = state.episode_return + reward
+        ep_len = state.episode_length + 1
+        new = EnvState(battle=battle, groups=groups, episode_return=ep_ret, episode_length=ep_len)
+        info = EnvInfo(
+            done=done,
+            win=win,
+            loss=loss,
+            timeout=timeout,
+            damage_dealt=ticks.damage_dealt,
+            damage_taken=ticks.damage_taken,
+            episode_return=ep_ret,
+            episode_length=ep_len,
+            allies_alive=battle.alive[:na].sum(),
+        )
+        return self.observe(battle, groups, params), new, reward.astype(jnp.float32), done, info
+
+    def step(self, key, state: EnvState, actions, params: EnvParams):
+        """One decision with auto-reset: when the episode ends, the returned obs and state are a
+        fresh episode's, and `info` carries the finished one's outcome, return and length."""
+        k_step, k_reset = jax.random.split(key)
+        obs, new, reward, done, info = self.step_env(k_step, state, actions, params)
+        obs_r, state_r = self.reset(k_reset, params)
+        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), a, b)
+        return pick(obs_r, obs), pick(state_r, new), reward, done, info
+
+
+# ---------------------------------------------------------------------- brax adapter
+def obs_dict(obs: Observation) -> dict[str, jnp.ndarray]:
+    """An `Observation` as the dict of float arrays brax expects."""
+    return {
+        "local": obs.local,
+        "world": obs.world,
+        "mask": obs.mask.astype(jnp.float32),
+        "centers": obs.centers,
+        "units": obs.units,
+    }
+
+
+def make_brax_env(config: EnvConfig):
+    """A brax `Env` for `config`: `reset(rng) -> State`, `step(state, action[G*2]) -> State`.
+
+    brax is imported here only (importing it pulls in mujoco and costs ~2 s). The rng lives in
+    `state.info['rng']`; `pipeline_state` is the `EnvState`. There is no auto-reset inside: brax's
+    `AutoResetWrapper` does it. Metrics: win, loss, timeout, damage_dealt, damage_taken.
+    """
+    from brax.envs.base import Env, State
+
+    class BraxClusterEnv(Env):
+        def __init__(self):
+            self.env = ClusterEnv(config)
+            self.params = self.env.default_params()
+
+        def reset(self, rng: jax.Array) -> State:
+            rng, key = jax.random.split(rng)
+            obs, s = self.env.reset(key, self.params)
+            zero = jnp.zeros(())
+            metrics = {m: zero for m in ("win", "loss", "timeout", "damage_dealt", "damage_taken")}
+            return State(pipeline_state=s, obs=obs_dict(obs), reward=zero, done=zero, metrics=metrics,
+                         info={"rng": rng})
+
+        def step(self, state: State, action: jax.Array) -> State:
+            rng, key = jax.random.split(state.info["rng"])
+            actions = action.reshape(self.env.action_shape)
+            obs, s, reward, done, info = self.env.step_env(key, state.pipeline_state, actions, self.params)
+            metrics = {
+                "win": info.win.astype(jnp.float32),
+                "loss": info.loss.astype(jnp.float32),
+                "timeout": info.timeout.astype(jnp.float32),
+                "damage_dealt": info.damage_dealt,
+                "damage_taken": info.damage_taken,
+            }
+            state.info.update(rng=rng)
+            return state.replace(pipeline_state=s, obs=obs_dict(obs), reward=reward,
+                                 done=done.astype(jnp.float32), metrics=metrics)
+
+        @property
+        def observation_size(self):
+            r, g, c = config.resolution, self.env.n_groups, self.env.n_world_channels
+            u = self.env.scenario.n_allies + self.env.scenario.n_enemies
+            return {"local": (g, r, r, 1), "world": (r, r, c), "mask": (g,), "centers": (g, 2), "units": (u, 4)}
+
+        @property
+        def action_size(self) -> int:
+            return self.env.n_groups * 2
+
+        @property
+        def backend(self) -> str:
+            return "marl_cluster"
+
+    return BraxClusterEnv()
