@@ -81,6 +81,78 @@ def measure(map_name: str, batch: int, devices: int, chunk: int, ticks: int, fra
     }
 
 
+def measure_decision(map_name: str, batch: int, devices: int, resolution: int, k: int, frame_skip: int,
+                     repeats: int, chunk: int) -> dict:
+    """Time the decision-level step (execute -> frame_skip ticks -> cluster -> observe) for `batch`
+    battles, and separately its physics and its clustering + rasterising."""
+    from marl_cluster import parallel
+
+    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks.common import peak_rss_mb, time_compiled
+    from marl_cluster.config import EnvConfig, SimConfig
+    from marl_cluster.env import ClusterEnv
+    from marl_cluster.sim import rollout
+
+    try:
+        sim = SimConfig(map=map_name, n_battles=batch, n_enemies=45, frame_skip=frame_skip)
+    except ValueError:
+        sim = SimConfig(map=map_name, n_battles=batch, frame_skip=frame_skip)
+    env = ClusterEnv(EnvConfig(sim=sim, k=k, resolution=resolution))
+    params = env.default_params()
+    devs = parallel.resolve_devices(devices)
+    parallel.check_divisible("batch", batch, len(devs))
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    _, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    actions = jnp.zeros((batch,) + env.action_shape)
+
+    def full(state, keys, actions):
+        step = jax.vmap(lambda a: env.step(a[0], a[1], a[2], params))
+        out = parallel.in_chunks(step, (keys, state, actions), chunk)
+        return out[1], out[0]
+
+    def physics(state, keys, actions):
+        ticks = jax.vmap(lambda b: rollout.run_ticks(b, params.scenario, frame_skip)[0])
+        return parallel.in_chunks(ticks, state.battle, chunk)
+
+    def cluster_observe(state, keys, actions):
+        def one(k, s):
+            g = env.cluster(k, s.battle, s.groups)
+            return env.observe(s.battle, g, params)
+
+        return jax.vmap(one)(keys, state)
+
+    row = {"map": map_name, "batch": batch, "allies": env.scenario.n_allies, "enemies": env.scenario.n_enemies,
+           "devices": len(devs), "k": k, "resolution": resolution, "frame_skip": frame_skip}
+    times = {}
+    for name, fn in (("step", full), ("physics", physics), ("cluster_observe", cluster_observe)):
+        f = jax.jit(parallel.over_devices(fn, devs, n_args=3))
+        t0 = time.perf_counter()
+        c = f.lower(state, keys, actions).compile()
+        row[f"compile_{name}_s"] = time.perf_counter() - t0
+        times[name], _ = time_compiled(lambda c=c: c(state, keys, actions), repeats)
+    row["decisions_per_s"] = batch / times["step"]
+    row["world_steps_per_s"] = batch * frame_skip / times["step"]
+    row["physics_s"] = times["physics"]
+    row["cluster_observe_s"] = times["cluster_observe"]
+    row["cluster_observe_over_physics"] = times["cluster_observe"] / times["physics"]
+    row["compile_s"] = row["compile_step_s"]
+    row["peak_rss_mb"] = peak_rss_mb()
+    return row
+
+
+DECISION_COLUMNS = [
+    ("map", ""), ("batch", "d"), ("devices", "d"), ("k", "d"), ("resolution", "d"),
+    ("decisions_per_s", ",.0f"), ("world_steps_per_s", ",.0f"), ("cluster_observe_over_physics", ".2f"),
+    ("compile_s", ".1f"), ("peak_rss_mb", ".0f"),
+]
+# the decision step's obs is returned, so it is timed with both rasterisations (step and auto-reset)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.env_throughput", description=__doc__.splitlines()[0])
     ap.add_argument("--maps", nargs="+", default=["flat", "hill", "defense"])
@@ -92,11 +164,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frame-skip", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true", help="one JSON object per configuration")
+    ap.add_argument("--decision", action="store_true",
+                    help="time the decision-level env step (cluster + observe + physics) instead")
+    ap.add_argument("--resolutions", nargs="+", type=int, default=[32, 84], help="image sizes (--decision)")
+    ap.add_argument("--k", type=int, default=4, help="groups (--decision)")
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
     args = ap.parse_args(argv)
     if args.one:
-        m, b, d = args.one.split(",")
-        print(json.dumps(measure(m, int(b), int(d), args.chunk, args.ticks, args.frame_skip, args.repeats)))
+        parts = args.one.split(",")
+        m, b, d = parts[0], int(parts[1]), int(parts[2])
+        if len(parts) == 4:
+            row = measure_decision(m, b, d, int(parts[3]), args.k, args.frame_skip, args.repeats, args.chunk)
+        else:
+            row = measure(m, b, d, args.chunk, args.ticks, args.frame_skip, args.repeats)
+        print(json.dumps(row))
         return 0
     from marl_cluster.sim.maps import MAPS
 
@@ -107,24 +188,26 @@ def main(argv: list[str] | None = None) -> int:
         if b < 1:
             ap.error(f"--batches must be positive, got {b}")
     rows = []
-    for m in args.maps:
-        for b in args.batches:
-            for d in args.devices:
-                cmd = [sys.executable, "-m", "benchmarks.env_throughput", "--one", f"{m},{b},{d}",
-                       "--chunk", str(args.chunk), "--ticks", str(args.ticks),
-                       "--frame-skip", str(args.frame_skip), "--repeats", str(args.repeats)]
-                out = subprocess.run(cmd, capture_output=True, text=True)
-                if out.returncode != 0:
-                    print(out.stderr, file=sys.stderr)
-                    return out.returncode
-                row = json.loads(out.stdout.strip().splitlines()[-1])
-                rows.append(row)
-                if args.json:
-                    emit([row], COLUMNS, True)
-                else:
-                    print(f"  {m} batch {b} devices {d}: {row['world_steps_per_s']:,.0f} steps/s", file=sys.stderr)
+    extra = args.resolutions if args.decision else [None]
+    columns = DECISION_COLUMNS if args.decision else COLUMNS
+    grid = [(m, b, d, r) for m in args.maps for b in args.batches for d in args.devices for r in extra]
+    for m, b, d, r in grid:
+        one = f"{m},{b},{d}" + (f",{r}" if r else "")
+        cmd = [sys.executable, "-m", "benchmarks.env_throughput", "--one", one, "--k", str(args.k),
+               "--chunk", str(args.chunk), "--ticks", str(args.ticks),
+               "--frame-skip", str(args.frame_skip), "--repeats", str(args.repeats)]
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        if out.returncode != 0:
+            print(out.stderr, file=sys.stderr)
+            return out.returncode
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        if args.json:
+            emit([row], columns, True)
+        else:
+            print(f"  {one}: {row['world_steps_per_s']:,.0f} world steps/s", file=sys.stderr)
     if not args.json:
-        emit(rows, COLUMNS, False)
+        emit(rows, columns, False)
     return 0
 
 

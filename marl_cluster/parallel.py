@@ -80,4 +80,5 @@ def over_devices(fn: Callable, devices: list, n_args: int = 1):
         return fn
     mesh = Mesh(devices, (BATTLE_AXIS,))
     spec = PartitionSpec(BATTLE_AXIS)
-    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) * n_args, out_specs=spec)
+    # check_vma=False: per-battle code starts scans from constants (zeros), which is fine here
+    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) * n_args, out_specs=spec, check_vma=False)

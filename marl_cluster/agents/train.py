@@ -223,7 +223,7 @@ def make_train(config: TrainConfig) -> Trainer:
                 updates, opt_state = tx.update(grads, opt_state, params)
                 params = optax.apply_updates(params, updates)
                 stats = new_stats if batch_norm else stats
-                return (params, stats, opt_state, key), (pl, vl, ent, cf, optax.global_norm(grads))
+                return (params, stats, opt_state, key), (pl, vl, ent, cf, optax.tree.norm(grads))
 
             carry, out = jax.lax.scan(minibatch, (params, stats, opt_state, key), shuffled)
             return carry, out
