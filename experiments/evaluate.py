@@ -32,19 +32,23 @@ def evaluate_scripted(
     """Play `episodes` seeded battles of a scripted army; returns the summary dict."""
     import jax
 
+    from marl_cluster import parallel
     from marl_cluster.sim import maps, rollout, scripted
 
     scenario = maps.make_scenario(map_name)
     controller = scripted.get_controller(policy, map_name)
-    chunk = min(chunk, episodes)
-    play = jax.jit(lambda k: rollout.play_episodes(k, scenario, controller, chunk, frame_skip))
+    devices = parallel.resolve_devices(None)
+    # whole chunks of battles, a multiple of the device count; surplus episodes are dropped
+    chunk = -(-min(chunk, episodes) // len(devices)) * len(devices)
+    play = rollout.make_play(scenario, controller, chunk, frame_skip, devices=devices)
     t0 = time.perf_counter()
     totals: dict[str, float] = {}
     done = 0
     key = jax.random.PRNGKey(seed)
     while done < episodes:
         key, sub = jax.random.split(key)
-        final = jax.tree_util.tree_map(lambda a: a[: episodes - done], play(sub))
+        take = min(chunk, episodes - done)
+        final = jax.tree_util.tree_map(lambda a, take=take: a[:take], play(sub))
         s = rollout.summarize(final, scenario.n_allies)
         n = s.pop("episodes")
         for k, v in s.items():
@@ -59,6 +63,9 @@ def evaluate_scripted(
 
 
 def main(argv: list[str] | None = None) -> int:
+    from marl_cluster import parallel
+
+    parallel.use_host_devices()  # one XLA device per core: battles are sharded over them
     ap = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__.splitlines()[0])
     ap.add_argument("map", help=f"map name ({', '.join(sorted(MAPS))})")
     ap.add_argument("--policy", default="blob", help=f"scripted army ({', '.join(POLICIES)})")

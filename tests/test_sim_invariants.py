@@ -120,7 +120,7 @@ def test_vmapped_equals_single(mid_battle):
     tick = jax.jit(physics.tick)
     batched = jax.jit(jax.vmap(physics.tick, in_axes=(0, None)))(batch, scenario.params)
     for i in range(N_BATTLES):
-        single = tick(jax.tree_util.tree_map(lambda a: a[i], batch), scenario.params)
+        single = tick(jax.tree_util.tree_map(lambda a, i=i: a[i], batch), scenario.params)
         for a, b in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
             np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=1e-5, atol=1e-5)
 

@@ -66,8 +66,8 @@ FLAT = MapSpec(
     size=(64.0, 64.0),
     allies=Block(center=(12.0, 32.0), cols=5),
     squads=(
-        # radius 28: far enough out that an army that turns on one wing meets it before the other
-        # closes; a 45-strong arc still wraps and beats an army that charges its centre
+        # radius 28: far enough out that an army that steps aside meets one wing well before the
+        # other closes; a 45-strong arc still wraps and beats an army that charges its centre
         Squad(
             Arc(center=(14.0, 32.0), radius=28.0, start_deg=-75, end_deg=75, rows=2),
             "attack_move",
@@ -75,7 +75,8 @@ FLAT = MapSpec(
         ),
     ),
     n_enemies=45,
-    time_limit_s=60.0,
+    # a wing-by-wing win against an equal arc is two line fights in a row and takes about 70 s
+    time_limit_s=90.0,
     description="open ground; the enemy advances in a concave arc that wraps round the allied block",
 )
 
@@ -88,7 +89,8 @@ HILL = MapSpec(
     squads=(Squad(Arc(center=(32.0, 24.0), radius=7.0, start_deg=-52, end_deg=52, rows=6), "hold"),),
     n_enemies=48,
     terrain=((30.0, 8.0, 34.0, 22.6), (30.0, 25.4, 34.0, 40.0)),
-    time_limit_s=60.0,
+    # crowds no longer compress: the three-group win now takes ~65 s on average, 60 s timed it out
+    time_limit_s=90.0,
     description="a ridge with one narrow passage; the enemy holds a concave round the passage exit",
 )
 
@@ -100,13 +102,14 @@ DEFENSE = MapSpec(
         Squad(Block(center=(10.0, 53.0), cols=4), "attack_move", (32.0, 10.0)),
         Squad(Block(center=(54.0, 53.0), cols=4), "attack_move", (32.0, 10.0)),
     ),
-    n_enemies=41,
+    # 38: two line fights sized to the lanes win clearly; an army caught between the lanes still loses
+    n_enemies=38,
     # the divider reaches down to y=27, close to the allies: an army that walks at the enemy centroid
     # meets it early and gets caught between the lanes
     terrain=((27.0, 27.0, 37.0, 64.0),),
     split=(0.2, 0.8),
     objective=(32.0, 10.0, 4.0),
-    time_limit_s=60.0,
+    time_limit_s=90.0,
     description="two lanes meet at the allies' point; a random share of the enemy comes down each",
 )
 
@@ -178,7 +181,9 @@ def make_scenario(
     rects = np.asarray(spec.terrain, np.float32).reshape(-1, 4)
     for r in rects:
         if min(r[2] - r[0], r[3] - r[1]) < terrain.MIN_THICKNESS:
-            raise ValueError(f"map {spec.name!r}: terrain rectangle {tuple(r)} is thinner than {terrain.MIN_THICKNESS}")
+            raise ValueError(
+                f"map {spec.name!r}: terrain rectangle {tuple(r)} is thinner than {terrain.MIN_THICKNESS}"
+            )
 
     ally_slots = spec.allies.slots(na)
     squad_slots = np.stack([s.formation.slots(ne) for s in spec.squads])

@@ -47,21 +47,29 @@ def blob(state: BattleState, scenario: Scenario) -> Orders:
     return _attack(jnp.broadcast_to(c, (na, 2)))
 
 
-def flat_reference(state: BattleState, scenario: Scenario) -> Orders:
-    """Hit one wing of the arc with the whole army, then the other.
+FLAT_STAGE_S = 8.0  # seconds the flat reference spends stepping aside before it fights
 
-    The arc is spawned in order of angle, so its first half is the lower wing. While more than two of
-    the lower wing live, the army attack-moves at the lowest of them, the wing's outer end, so it
-    rolls the wing up from its tip away from the upper wing; then it attack-moves at the centroid of
-    whatever is left.
+
+def flat_reference(state: BattleState, scenario: Scenario) -> Orders:
+    """Step aside, then hit one wing of the arc with the whole army, then the other.
+
+    For the first `FLAT_STAGE_S` seconds the army walks (without stopping to fight) to a point by
+    the map's lower edge, just behind its start: the lower wing bends round to follow it, while the
+    upper wing walks on to the empty spawn, out of acquire range, and waits there. Then the army
+    attack-moves at the centroid of the lower wing (the arc is spawned in order of angle, so its
+    first half) while more than two of it live, then at the centroid of whatever is left.
     """
     epos, ealive = _enemy(state, scenario)
     na, ne = scenario.n_allies, scenario.n_enemies
+    apos = state.pos[:na]
+    stage = jnp.stack([scenario.spawn.ally_slots[:, 0].mean() - 4.0, jnp.float32(4.0)])
     wing = ealive & (jnp.arange(ne) < ne // 2)
-    tip = epos[jnp.argmin(jnp.where(wing, epos[:, 1], jnp.inf))]
-    rest = _centroid(epos, ealive, state.pos[:na].mean(0))
-    target = jnp.where(wing.sum() > 2, tip, rest)
-    return _attack(jnp.broadcast_to(target, (na, 2)))
+    wing_c = _centroid(epos, wing, apos.mean(0))
+    rest = _centroid(epos, ealive, apos.mean(0))
+    early = state.tick * scenario.params.dt < FLAT_STAGE_S
+    target = jnp.where(early, stage, jnp.where(wing.sum() > 2, wing_c, rest))
+    stance = jnp.where(early, MOVE, ATTACK_MOVE).astype(jnp.int32)
+    return Orders(target=jnp.broadcast_to(target, (na, 2)), stance=jnp.full(na, stance, jnp.int32))
 
 
 def hill_reference(state: BattleState, scenario: Scenario) -> Orders:
@@ -136,6 +144,8 @@ def get_controller(policy: str, map_name: str) -> Controller:
         return hold
     if policy == "reference":
         if map_name not in REFERENCE:
-            raise ValueError(f"map {map_name!r} has no reference strategy; maps with one: {sorted(REFERENCE)}")
+            raise ValueError(
+                f"map {map_name!r} has no reference strategy; maps with one: {sorted(REFERENCE)}"
+            )
         return REFERENCE[map_name]
     raise ValueError(f"policy {policy!r} is unknown; allowed: {', '.join(POLICIES)}")

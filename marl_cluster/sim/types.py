@@ -6,10 +6,15 @@ axis. `U = n_allies + n_enemies`, allies first; `R` is the number of terrain rec
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 from flax import struct
 
 from marl_cluster.sim.units import UnitArrays
+
+if TYPE_CHECKING:
+    from marl_cluster.sim.physics import PairTables
 
 # Stances: how a unit follows its order point.
 MOVE = 0  # walk to the target while the weapon cools down; fire when ready and in range
