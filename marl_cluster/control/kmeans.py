@@ -1,0 +1,254 @@
+"""Fixed-iteration, masked, warm-startable K-means on 2-D unit positions (the paper's grouping step).
+
+One battle's army: `points` [N, 2] float32 positions, `mask` [N] bool (False for dead units). The
+function is pure and shape-static (`k`, `iters` are Python ints), so it jits, vmaps over battles and
+runs inside `lax.scan`; a decision clusters every battle's alive allies in one compiled program.
+
+Algorithm: `iters` Lloyd iterations (assign every alive point to its nearest center, then move each
+center to the mean of its points), then one last assignment so `labels` and `inertia` belong to the
+returned centers.
+
+Empty clusters. After each assignment, if some clusters got no point and there are more alive points
+than non-empty clusters, the empty clusters are re-seeded, in index order, at the alive points
+farthest from their assigned centers (the j-th empty cluster takes the j-th farthest point, which
+leaves its old cluster; deterministic, as in scikit-learn). A cluster still empty at the end is
+reported with `alive` False and its center set to the centroid of the alive points (the origin when
+no point is alive): a finite point inside the points' convex hull, and one that steals no point from
+a singleton cluster on the next warm start.
+
+Group order. On a cold start (`init_centers` None, k-means++ from `key`) the clusters are put in a
+canonical order: alive clusters by the angle `atan2` of their center around the alive centroid,
+ascending from -pi (counter-clockwise starting west), then the empty ones; labels follow. On a warm
+start the order of `init_centers` is kept, so group g stays the same troop from one decision to the
+next.
+
+Masked points may hold anything (NaN, inf): they are replaced with `jnp.where` before any arithmetic,
+so nothing of theirs reaches the result. `check_points` validates concrete inputs outside jit.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+
+@struct.dataclass
+class Clusters:
+    """K-means result for one battle (add a leading [B] axis when vmapped)."""
+
+    labels: jnp.ndarray  # [N] int32 cluster of each point, -1 for masked-out points
+    centers: jnp.ndarray  # [k, 2] float32
+    alive: jnp.ndarray  # [k] bool, the cluster has at least one point
+    inertia: jnp.ndarray  # [] float32, sum of squared distances of unmasked points to their center
+
+
+@struct.dataclass
+class _Assignment:
+    """One assignment step (after the re-seed) of one battle."""
+
+    labels: jnp.ndarray  # [N] int32 nearest center (garbage where masked)
+    counts: jnp.ndarray  # [k] int32 points per cluster
+    sx: jnp.ndarray  # [k] float32 sum of the members' x
+    sy: jnp.ndarray  # [k] float32 sum of the members' y
+    cx: jnp.ndarray  # [k] float32 centers, a re-seeded one moved onto its point
+    cy: jnp.ndarray  # [k] float32
+    inertia: jnp.ndarray  # [] float32 sum of squared distances of alive points to (cx, cy)[labels]
+
+
+def _check_static(**values: int) -> None:
+    """Raise ValueError unless every named static argument is a Python int >= 1."""
+    for name, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} must be a Python int >= 1 (a static shape), got {v!r}")
+
+
+def _check_shapes(points, mask) -> None:
+    """Raise ValueError unless points is [N, 2] and mask is [N] (works on tracers: shapes are static)."""
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f"points must have shape [N, 2], got {tuple(points.shape)}")
+    if mask.shape != (points.shape[0],):
+        raise ValueError(f"mask must have shape [N] = ({points.shape[0]},), got {tuple(mask.shape)}")
+
+
+def check_points(points, mask) -> None:
+    """Host-side validation of concrete inputs (call outside jit): shapes, and every unmasked point
+    finite. Masked-out points are not checked: they may hold anything."""
+    points, mask = np.asarray(points), np.asarray(mask)
+    _check_shapes(points, mask)
+    bad = mask.astype(bool) & ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        raise ValueError(
+            f"points has {idx.size} non-finite unmasked point(s), first at index {idx[0]}: "
+            f"{points[idx[0]].tolist()}; mask such points out or fix them"
+        )
+
+
+def _prepare(points, mask):
+    """Split into x and y ([N] each, masked points zeroed) and the [N] bool mask.
+
+    x and y are kept apart because [k, N] planes of a 2-D problem vectorise along N on a CPU; a
+    trailing axis of size 2 does not.
+    """
+    m = jnp.asarray(mask).astype(bool)
+    p = jnp.asarray(points, jnp.float32)
+    return jnp.where(m, p[:, 0], 0.0), jnp.where(m, p[:, 1], 0.0), m
+
+
+def _centroid(px, py, m):
+    """Mean of the alive points ([] x, [] y); the origin when none is alive."""
+    n = jnp.maximum(m.sum(), 1).astype(jnp.float32)
+    return px.sum() / n, py.sum() / n  # masked points are already zero
+
+
+def _sample(w, u):
+    """Inverse-CDF draws from weights w [N] >= 0 (not all zero) for uniforms u [T]: [T] indices, each
+    of positive weight.
+
+    Two levels, blocks of about sqrt(N): a cumulative sum over all N is the slow part of k-means++ on
+    XLA CPU; two short ones made plain k-means++ (k=16, 1024 battles of 450 points) 61 -> 22 ms.
+    """
+    n = w.shape[0]
+    bs = int(np.ceil(np.sqrt(n)))
+    nb = -(-n // bs)
+    blocks = jnp.pad(w, (0, nb * bs - n)).reshape(nb, bs)
+    bcs = jnp.cumsum(blocks.sum(axis=1))  # [nb] inclusive
+    # Keep every draw strictly below the total, so the chosen block has positive weight.
+    t = jnp.minimum(u * bcs[-1], jnp.nextafter(bcs[-1], 0.0))  # [T]
+    b = jnp.minimum(jnp.sum(bcs[None, :] <= t[:, None], axis=1), nb - 1)
+    before = jnp.where(b > 0, bcs[jnp.maximum(b - 1, 0)], 0.0)  # <= t by the choice of b
+    rows = blocks[b]  # [T, bs]
+    rcs = before[:, None] + jnp.cumsum(rows, axis=1)
+    # Rounding may leave the row's last sum at or below t: fall back to the row's last positive weight.
+    ids = jnp.arange(bs)
+    last = jnp.max(jnp.where(rows > 0, ids[None, :], 0), axis=1)
+    within = jnp.minimum(jnp.sum(rcs <= t[:, None], axis=1), last)
+    return jnp.minimum(b * bs + within, n - 1)
+
+
+def kmeans_pp_init(key, points, mask, k: int, n_trials: int | None = None) -> jnp.ndarray:
+    """Greedy k-means++ seeding: [k, 2] centers chosen among the alive points.
+
+    Each step draws `n_trials` candidates (default 2 + ln k, as scikit-learn does), each with
+    probability proportional to its squared distance to the nearest center so far, and keeps the one
+    that lowers the total squared distance most; `n_trials=1` is plain k-means++. Draws are uniform
+    for the first center, and again once every alive point coincides with a center (fewer alive
+    points than k, which leaves duplicate centers). With no alive point every center is the origin.
+    """
+    _check_static(k=k)
+    trials = 2 + int(np.log(k)) if n_trials is None else n_trials
+    _check_static(n_trials=trials)
+    _check_shapes(points, mask)
+    px, py, m = _prepare(points, mask)
+    u = jax.random.uniform(key, (k, trials))
+    uniform = m.astype(jnp.float32)
+
+    def body(j, carry):
+        cx, cy, d2 = carry
+        total = d2.sum()
+        w = jnp.where(jnp.isfinite(total) & (total > 0), d2, uniform)
+        cand = _sample(w, u[j])  # [trials] point indices
+        qx, qy = px[cand], py[cand]
+        new = jnp.minimum(d2[None, :], (px[None, :] - qx[:, None]) ** 2 + (py[None, :] - qy[:, None]) ** 2)
+        new = jnp.where(m[None, :], new, 0.0)  # [trials, N]
+        best = jnp.argmin(new.sum(axis=1))  # over a handful of trials: argmin is fine here
+        return cx.at[j].set(qx[best]), cy.at[j].set(qy[best]), new[best]
+
+    zeros = jnp.zeros(k, jnp.float32)
+    # An infinite distance before the first center makes the first draw uniform and its score finite.
+    d2 = jnp.where(m, jnp.inf, 0.0)
+    cx, cy, _ = jax.lax.fori_loop(0, k, body, (zeros, zeros, d2))
+    return jnp.stack([cx, cy], axis=1)
+
+
+def _assign(px, py, m, cx, cy):
+    """Nearest center of every alive point, then re-seed at most one empty cluster.
+
+    Returns an `_Assignment`; its labels are garbage where masked. The re-seed: when some cluster
+    got no point and there are more alive points than non-empty clusters, the lowest-index empty
+    cluster takes the alive point farthest from its center (first such point on ties).
+    """
+    k, n = cx.shape[0], px.shape[0]
+    # A running minimum over the k centers (unrolled, k is static) never builds the [k, N] distance
+    # plane; measured 1.3x (N=450, k=16) to 25x (k=45) faster on XLA CPU than argmin over [k, N]
+    # or a min + equality reduction over it. Strict `<` keeps the first index among equal minima.
+    dmin = (px - cx[0]) ** 2 + (py - cy[0]) ** 2
+    labels = jnp.zeros(n, jnp.int32)
+    for j in range(1, k):
+        d = (px - cx[j]) ** 2 + (py - cy[j]) ** 2
+        closer = d < dmin
+        dmin, labels = jnp.where(closer, d, dmin), jnp.where(closer, j, labels)
+    # Per-cluster sums as one scatter-add of N rows: far cheaper on XLA CPU than masked [k, N]
+    # reductions along N or a one-hot matrix product.
+    rows = jnp.stack([jnp.ones_like(px), px, py], axis=1)  # [N, 3]
+    sums = jnp.zeros((k, 3), jnp.float32).at[jnp.where(m, labels, k)].add(rows, mode="drop")
+    counts, sx, sy = sums[:, 0].astype(jnp.int32), sums[:, 1], sums[:, 2]
+
+    empty = counts == 0
+    take = empty.any() & (m.sum() > k - empty.sum())
+    ids = jnp.arange(k)
+    dst = jnp.where(empty, ids, k).min()  # lowest-index empty cluster
+    # Farthest alive point via max + equality (argmax's (value, index) reduction along N is slower).
+    score = jnp.where(m, dmin, -1.0)
+    src = jnp.where(score == score.max(), jnp.arange(n), n).min()
+    src = jnp.minimum(src, n - 1)
+    qx, qy, donor = px[src], py[src], labels[src]
+    to, frm = take & (ids == dst), take & (ids == donor)
+    counts = counts + to - frm
+    sx = jnp.where(to, qx, jnp.where(frm, sx - qx, sx))
+    sy = jnp.where(to, qy, jnp.where(frm, sy - qy, sy))
+    labels = jnp.where(take & (jnp.arange(n) == src), dst, labels)
+    # The taken point sits on its new center, so its squared distance drops to zero.
+    inertia = jnp.where(m, dmin, 0.0).sum() - jnp.where(take, dmin[src], 0.0)
+    return _Assignment(labels=labels, counts=counts, sx=sx, sy=sy, cx=jnp.where(to, qx, cx),
+                       cy=jnp.where(to, qy, cy), inertia=inertia)
+
+
+def kmeans(key, points, mask, k: int, iters: int, init_centers=None) -> Clusters:
+    """Cluster the alive points of one battle into k groups with `iters` Lloyd iterations.
+
+    Args:
+      key: PRNG key for k-means++ seeding (unused on a warm start).
+      points: [N, 2] positions; masked-out rows may hold anything.
+      mask: [N] bool, True for points that take part (alive units).
+      k, iters: static Python ints >= 1.
+      init_centers: optional [k, 2] warm start (e.g. the previous decision's centers); its order is
+        kept. Non-finite rows are replaced by the alive centroid.
+    Returns:
+      Clusters with labels [N], centers [k, 2], alive [k], inertia [].
+    """
+    _check_static(k=k, iters=iters)
+    _check_shapes(points, mask)
+    px, py, m = _prepare(points, mask)
+    gx, gy = _centroid(px, py, m)
+    if init_centers is None:
+        c0 = kmeans_pp_init(key, points, mask, k)
+    else:
+        c0 = jnp.asarray(init_centers, jnp.float32)
+        if c0.shape != (k, 2):
+            raise ValueError(f"init_centers must have shape [k, 2] = ({k}, 2), got {tuple(c0.shape)}")
+        c0 = jnp.where(jnp.isfinite(c0).all(axis=1, keepdims=True), c0, jnp.stack([gx, gy]))
+
+    def lloyd(_, c):
+        a = _assign(px, py, m, *c)
+        # A cluster left empty (nothing to re-seed it with) keeps its center until the end.
+        nz = jnp.maximum(a.counts, 1).astype(jnp.float32)
+        return jnp.where(a.counts > 0, a.sx / nz, a.cx), jnp.where(a.counts > 0, a.sy / nz, a.cy)
+
+    cx, cy = jax.lax.fori_loop(0, iters, lloyd, (c0[:, 0], c0[:, 1]))
+    a = _assign(px, py, m, cx, cy)
+    alive = a.counts > 0
+    cx, cy = jnp.where(alive, a.cx, gx), jnp.where(alive, a.cy, gy)
+    labels = jnp.where(m, a.labels, -1)
+
+    if init_centers is None:
+        angle = jnp.where(alive, jnp.arctan2(cy - gy, cx - gx), jnp.inf)
+        order = jnp.argsort(angle, stable=True)  # new group i is old group order[i]
+        rank = jnp.argsort(order)  # old group g becomes new group rank[g]
+        cx, cy, alive = cx[order], cy[order], alive[order]
+        labels = jnp.where(labels >= 0, rank[jnp.maximum(labels, 0)], -1)
+
+    return Clusters(labels=labels.astype(jnp.int32), centers=jnp.stack([cx, cy], axis=1), alive=alive,
+                    inertia=jnp.maximum(a.inertia, 0.0))
