@@ -8,13 +8,14 @@ Algorithm: `iters` Lloyd iterations (assign every alive point to its nearest cen
 center to the mean of its points), then one last assignment so `labels` and `inertia` belong to the
 returned centers.
 
-Empty clusters. After each assignment, if some clusters got no point and there are more alive points
-than non-empty clusters, the empty clusters are re-seeded, in index order, at the alive points
-farthest from their assigned centers (the j-th empty cluster takes the j-th farthest point, which
-leaves its old cluster; deterministic, as in scikit-learn). A cluster still empty at the end is
-reported with `alive` False and its center set to the centroid of the alive points (the origin when
-no point is alive): a finite point inside the points' convex hull, and one that steals no point from
-a singleton cluster on the next warm start.
+Empty clusters. After each assignment, if some cluster got no point and there are more alive points
+than non-empty clusters, the lowest-index empty cluster is re-seeded at the alive point farthest from
+its assigned center (first on ties; the point leaves its old cluster). That is deterministic, and one
+per assignment, so up to `iters + 1` clusters can come back in one call; one per assignment costs a
+max-reduction where several at once would need a top-k on every step, paid by every battle under
+vmap. A cluster still empty at the end is reported with `alive` False and its center set to the
+centroid of the alive points (the origin when no point is alive): a finite point inside the points'
+convex hull, which takes no point from the singleton clusters that remain when points are few.
 
 Group order. On a cold start (`init_centers` None, k-means++ from `key`) the clusters are put in a
 canonical order: alive clusters by the angle `atan2` of their center around the alive centroid,
