@@ -116,19 +116,26 @@ class ClusterEnv:
     # ------------------------------------------------------------------ gymnax-style API
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[Observation, EnvState]:
         """A fresh battle, clustered (cold start) and observed."""
-        k_battle, k_cluster = jax.random.split(key)
-        battle = maps.reset(k_battle, params.scenario)
-        groups = self.cluster(k_cluster, battle, None)
-        state = EnvState(
-            battle=battle,
-            groups=groups,
-            episode_return=jnp.zeros((), jnp.float32),
-            episode_length=jnp.zeros((), jnp.int32),
-        )
-        return self.observe(battle, groups, params), state
+        state = self._fresh(key, params)
+        return self.observe(state.battle, state.groups, params), state
 
     def step_env(self, key, state: EnvState, actions, params: EnvParams):
         """One decision without auto-reset: (obs, state, reward, done, info)."""
+        new, reward, done, info = self._advance(key, state, actions, params)
+        return self.observe(new.battle, new.groups, params), new, reward, done, info
+
+    def _fresh(self, key, params: EnvParams) -> EnvState:
+        k_battle, k_cluster = jax.random.split(key)
+        battle = maps.reset(k_battle, params.scenario)
+        return EnvState(
+            battle=battle,
+            groups=self.cluster(k_cluster, battle, None),
+            episode_return=jnp.zeros((), jnp.float32),
+            episode_length=jnp.zeros((), jnp.int32),
+        )
+
+    def _advance(self, key, state: EnvState, actions, params: EnvParams):
+        """execute -> frame_skip ticks -> cluster: (state, reward, done, info), nothing observed."""
         sc = params.scenario
         na = self.scenario.n_allies
         battle = state.battle
@@ -161,16 +168,17 @@ class ClusterEnv:
             episode_length=ep_len,
             allies_alive=battle.alive[:na].sum(),
         )
-        return self.observe(battle, groups, params), new, reward.astype(jnp.float32), done, info
+        return new, reward.astype(jnp.float32), done, info
 
     def step(self, key, state: EnvState, actions, params: EnvParams):
         """One decision with auto-reset: when the episode ends, the returned obs and state are a
         fresh episode's, and `info` carries the finished one's outcome, return and length."""
         k_step, k_reset = jax.random.split(key)
-        obs, new, reward, done, info = self.step_env(k_step, state, actions, params)
-        obs_r, state_r = self.reset(k_reset, params)
-        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), a, b)
-        return pick(obs_r, obs), pick(state_r, new), reward, done, info
+        new, reward, done, info = self._advance(k_step, state, actions, params)
+        fresh = self._fresh(k_reset, params)
+        # under vmap both sides are computed anyway; pick the state first and rasterise only once
+        new = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), fresh, new)
+        return self.observe(new.battle, new.groups, params), new, reward, done, info
 
 
 # ---------------------------------------------------------------------- brax adapter

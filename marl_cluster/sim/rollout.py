@@ -99,13 +99,6 @@ def make_play(
     return jax.jit(lambda key: run(reset_batch(key, scenario, n_battles)))
 
 
-def play_episodes(
-    key: jax.Array, scenario: Scenario, controller: Controller, n_battles: int, frame_skip: int = 8
-) -> BattleState:
-    """Play `n_battles` episodes to their end under `controller` on one device; final states [B]."""
-    return make_play(scenario, controller, n_battles, frame_skip)(key)
-
-
 def record_episode(
     key: jax.Array, scenario: Scenario, controller: Controller, frame_skip: int = 8
 ) -> tuple[BattleState, TickInfo]:
