@@ -207,6 +207,50 @@ def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwa
     """A `TrainConfig` with the preset's image resolution filled in."""
     from marl_cluster.agents.networks import PRESETS
 
+    check_choice("TrainConfig", "preset", preset, PRESETS)
     sim_kwargs = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in SimConfig.__dataclass_fields__}
     env = EnvConfig(sim=SimConfig(map=map_name, **sim_kwargs), resolution=PRESETS[preset].resolution, **env_kwargs)
     return TrainConfig(env=env, preset=preset)
+
+
+def config_to_dict(cfg) -> dict:
+    """A (nested) config as plain JSON-able data."""
+    return dataclasses.asdict(cfg)
+
+
+def train_config_from_dict(d: dict) -> TrainConfig:
+    """Inverse of `config_to_dict` for a `TrainConfig`."""
+    env = dict(d["env"])
+    env["sim"] = SimConfig(**env["sim"])
+    return TrainConfig(**{**d, "env": EnvConfig(**env)})
+
+
+def override(cfg, dotted: str, text: str):
+    """`cfg` with the field at `dotted` (e.g. 'env.k', 'lr', 'env.sim.n_battles') set from `text`,
+    parsed to the field's current type; a clear error for an unknown field."""
+    head, _, rest = dotted.partition(".")
+    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    if head not in fields:
+        raise ValueError(f"{type(cfg).__name__} has no field {head!r}; fields: {sorted(fields)}")
+    current = getattr(cfg, head)
+    if rest:
+        if not dataclasses.is_dataclass(current):
+            raise ValueError(f"{type(cfg).__name__}.{head} is not a config section, so {dotted!r} is invalid")
+        return dataclasses.replace(cfg, **{head: override(current, rest, text)})
+    if isinstance(current, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(f"{head} must be true or false, got {text!r}")
+        value = text.lower() in ("true", "1")
+    elif isinstance(current, int) or (current is None and text.lstrip("-").isdigit()):
+        try:
+            value = int(text)
+        except ValueError:
+            raise ValueError(f"{head} must be an integer, got {text!r}") from None
+    elif isinstance(current, float):
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{head} must be a number, got {text!r}") from None
+    else:
+        value = None if text == "None" else text
+    return dataclasses.replace(cfg, **{head: value})

@@ -42,3 +42,12 @@ def place(scenario: maps.Scenario, positions, stance=None, targets=None) -> Batt
 @pytest.fixture(scope="session")
 def duel():
     return arena(1, 1)
+
+
+def pytest_configure(config):
+    """Share compiled programs between tests (and test runs) through JAX's persistent cache."""
+    import os
+    import tempfile
+
+    jax.config.update("jax_compilation_cache_dir", os.path.join(tempfile.gettempdir(), "marl_cluster_jax_cache"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

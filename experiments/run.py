@@ -1,0 +1,229 @@
+"""Train the hierarchical policy with PPO.
+
+    python -m experiments.run hill                      # fast preset, K-means k=4, until solved
+    python -m experiments.run flat --decomposition independent --battles 256 --total-steps 2e6
+    python -m experiments.run hill --out runs/h1 --resume
+    python -m experiments.run hill --set lr=1e-4 --set env.kmeans_iters=5
+
+Writes into the run directory: config.json, metrics.csv (one row per chunk of updates and seed),
+a TensorBoard event file under tb/, orbax checkpoints (checkpoints/latest, checkpoints/best),
+curves.png (the paper's Figure 3 for this run), eval.json (win rate over --eval-episodes battles
+with a 95% interval) and eval.gif (one evaluation battle).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+
+def build_config(args):
+    """The validated TrainConfig from the command line (raises ValueError naming the field)."""
+    from marl_cluster.config import default_train_config, override
+
+    kw = {}
+    if args.battles is not None:
+        kw["n_battles"] = args.battles
+    cfg = default_train_config(args.map, args.preset, decomposition=args.decomposition, k=args.k, **kw)
+    import dataclasses
+
+    top = {"seed": args.seed, "n_seeds": args.seeds}
+    if args.total_steps is not None:
+        top["total_steps"] = int(float(args.total_steps))
+    if args.updates_per_chunk is not None:
+        top["updates_per_chunk"] = args.updates_per_chunk
+    cfg = dataclasses.replace(cfg, **top)
+    for item in args.set or []:
+        if "=" not in item:
+            raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        cfg = override(cfg, key.strip(), value.strip())
+    return cfg
+
+
+def default_out(cfg) -> str:
+    e = cfg.env
+    k = "all" if e.decomposition == "independent" else e.k
+    return os.path.join("runs", f"{e.sim.map}_{e.decomposition}_k{k}_{cfg.preset}_seed{cfg.seed}")
+
+
+def prepare_run_dir(out: str, cfg_dict: dict, resume: bool) -> None:
+    """Create the run directory, refusing to mix two different runs in one."""
+    path = os.path.join(out, "config.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            old = json.load(f)
+        if old != cfg_dict:
+            raise ValueError(f"{out} holds a different run (its config.json differs); choose another --out")
+        if not resume:
+            raise ValueError(f"{out} already holds this run; pass --resume to continue it or choose another --out")
+    elif resume:
+        raise ValueError(f"--resume: {out} holds no run (no config.json)")
+    os.makedirs(out, exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(cfg_dict, f, indent=2)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from marl_cluster import parallel
+
+    parallel.use_host_devices()
+    ap = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("map", nargs="?", default="hill")
+    ap.add_argument("--decomposition", default="kmeans", help="kmeans | independent | grid")
+    ap.add_argument("--k", type=int, default=4, help="groups (kmeans, grid)")
+    ap.add_argument("--preset", default="fast", help="paper | fast | smoke")
+    ap.add_argument("--battles", type=int, default=None, help="battles side by side (default 1024)")
+    ap.add_argument("--total-steps", default=None, help="environment decisions to train for")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds trained at once (vmapped)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--updates-per-chunk", type=int, default=None)
+    ap.add_argument("--out", default=None, help="run directory (default runs/MAP_DECOMP_kK_PRESET_seedS)")
+    ap.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override any config field")
+    ap.add_argument("--target-win-rate", type=float, default=0.9,
+                    help="stop early once every seed's win rate over a chunk reaches this (>1: never)")
+    ap.add_argument("--eval-episodes", type=int, default=1000)
+    ap.add_argument("--no-gif", action="store_true")
+    ap.add_argument("--max-chunks", type=int, default=None,
+                    help="stop after this many chunks in this invocation (continue later with --resume)")
+    args = ap.parse_args(argv)
+    try:
+        cfg = build_config(args)
+        if args.eval_episodes < 1:
+            raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+        from marl_cluster.config import config_to_dict
+
+        out = args.out or default_out(cfg)
+        prepare_run_dir(out, config_to_dict(cfg), args.resume)
+    except ValueError as e:
+        ap.error(str(e))
+    return train(cfg, out, args)
+
+
+def train(cfg, out: str, args) -> int:
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from marl_cluster import metrics
+    from marl_cluster.agents.train import make_train
+    from marl_cluster.checkpoint import RunCheckpoints
+
+    trainer = make_train(cfg)
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.n_seeds)
+    init = jax.jit(jax.vmap(trainer.init))
+    chunk = jax.jit(jax.vmap(trainer.chunk))
+    state = init(keys)
+    ckpt = RunCheckpoints(out)
+    start_update = 0
+    if args.resume:
+        try:
+            start_update, state = ckpt.restore_latest(state)
+        except (FileNotFoundError, RuntimeError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if args.resume else None)
+    tb = metrics.TensorBoard(os.path.join(out, "tb"))
+    per_chunk = cfg.updates_per_chunk
+    n_chunks = cfg.n_chunks
+    done_chunks = start_update // per_chunk
+    best = -1.0
+    bar = tqdm(total=n_chunks * per_chunk * cfg.steps_per_update, initial=done_chunks * per_chunk *
+               cfg.steps_per_update, unit="step", unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map)
+    t0 = time.perf_counter()
+    status = "budget spent" if args.max_chunks is None else "paused"
+    last = n_chunks if args.max_chunks is None else min(n_chunks, done_chunks + args.max_chunks)
+    for c in range(done_chunks, last):
+        tc = time.perf_counter()
+        new_state, m = chunk(state)
+        jax.block_until_ready(new_state)
+        if not bool(np.all(np.asarray(m.params_finite))):
+            bad = int(np.argmin(np.asarray(m.params_finite).all(axis=1)))
+            print(f"\nerror: NaN or inf in the parameters of seed {bad} during updates "
+                  f"{c * per_chunk + 1}-{(c + 1) * per_chunk}; stopped, the last good checkpoint is kept "
+                  f"(update {c * per_chunk})", file=sys.stderr)
+            status = "nan"
+            break
+        state = new_state
+        update = (c + 1) * per_chunk
+        dt = time.perf_counter() - tc
+        sps = per_chunk * cfg.steps_per_update * cfg.n_seeds / dt
+        rows = metrics.chunk_rows(m, update, update * cfg.steps_per_update, time.perf_counter() - t0, sps)
+        csv.write(rows)
+        tb.write(rows)
+        win = np.array([r["win_rate"] for r in rows])
+        mean_win = float(np.nanmean(win)) if np.isfinite(win).any() else float("nan")
+        is_best = np.isfinite(mean_win) and mean_win > best
+        best = max(best, mean_win) if np.isfinite(mean_win) else best
+        ckpt.save(update, state, best=bool(is_best))
+        bar.update(per_chunk * cfg.steps_per_update)
+        rets = [r["mean_return"] for r in rows if np.isfinite(r["mean_return"])]
+        bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
+        if np.isfinite(win).all() and win.min() >= args.target_win_rate:
+            status = "solved"
+            break
+    bar.close()
+    tb.close()
+    ckpt.close()
+    rows = metrics.read_csv(os.path.join(out, "metrics.csv"))
+    if rows:
+        metrics.plot_curves(rows, os.path.join(out, "curves.png"), title=f"{cfg.env.sim.map} ({cfg.env.decomposition})")
+    summary = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=not args.no_gif)
+    summary["stopped"] = status
+    summary["train_wall_s"] = time.perf_counter() - t0
+    with open(os.path.join(out, "eval.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    print(json.dumps(summary))
+    return 1 if status == "nan" else 0
+
+
+def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True) -> dict:
+    """Evaluate seed 0's policy over `episodes` battles; optionally render one to eval.gif."""
+    import jax
+    import numpy as np
+
+    from experiments.evaluate import wilson_interval
+    from marl_cluster.agents.evaluate import make_evaluate, record_policy_episode
+
+    variables = jax.tree_util.tree_map(lambda a: a[0], {"params": state.params, "batch_stats": state.batch_stats})
+    if not variables["batch_stats"]:
+        variables = {"params": variables["params"]}
+    batch = min(episodes, 500)
+    play = make_evaluate(trainer, batch)
+    res = {"win": [], "loss": [], "timeout": [], "return": [], "allies_alive": []}
+    key = jax.random.PRNGKey(10_000 + cfg.seed)
+    done = 0
+    while done < episodes:
+        key, sub = jax.random.split(key)
+        r = play(variables, sub)
+        take = min(batch, episodes - done)
+        for k in res:
+            res[k].append(np.asarray(r[k])[:take])
+        done += take
+    res = {k: np.concatenate(v) for k, v in res.items()}
+    wins = int(res["win"].sum())
+    lo, hi = wilson_interval(wins, episodes)
+    summary = {
+        "map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": cfg.env.n_groups,
+        "episodes": episodes, "win_rate": wins / episodes, "win_rate_ci95": [lo, hi],
+        "loss_rate": float(res["loss"].mean()), "timeout_rate": float(res["timeout"].mean()),
+        "mean_return": float(res["return"].mean()), "mean_allies_alive": float(res["allies_alive"].mean()),
+    }
+    if gif:
+        from marl_cluster.sim import render
+
+        states, infos = record_policy_episode(trainer, variables, jax.random.PRNGKey(cfg.seed))
+        render.save_gif(os.path.join(out, "eval.gif"), trainer.env.scenario, states, infos, every=8,
+                        title=f"{cfg.env.sim.map} / trained")
+    return summary
+
+
+if __name__ == "__main__":
+    sys.exit(main())

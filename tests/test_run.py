@@ -1,0 +1,97 @@
+"""The training CLI end to end on a tiny budget: artefacts, resume equality, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from experiments import run
+
+TINY = ["hill", "--preset", "smoke", "--battles", "8", "--total-steps", "128", "--updates-per-chunk", "2",
+        "--set", "n_steps=4", "--set", "n_minibatches=2", "--eval-episodes", "6", "--target-win-rate", "2"]
+
+
+def rows_of(path):
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")} for r in csv.DictReader(f)]
+
+
+def latest_params(run_dir):
+    import jax
+
+    from marl_cluster.agents.train import make_train
+    from marl_cluster.checkpoint import RunCheckpoints
+    from marl_cluster.config import train_config_from_dict
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = train_config_from_dict(json.load(f))
+    tr = make_train(cfg)
+    like = jax.eval_shape(jax.vmap(tr.init), jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds))
+    ck = RunCheckpoints(run_dir)
+    step, state = ck.restore_latest(like)
+    ck.close()
+    return step, state
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("runs") / "full")
+    assert run.main(TINY + ["--out", out]) == 0
+    return out
+
+
+def test_cli_writes_every_artefact(full_run):
+    for name in ("config.json", "metrics.csv", "curves.png", "eval.json", "eval.gif"):
+        assert os.path.exists(os.path.join(full_run, name)), name
+    assert any(f.startswith("events") for f in os.listdir(os.path.join(full_run, "tb")))
+    assert os.listdir(os.path.join(full_run, "checkpoints", "latest"))
+    rows = rows_of(os.path.join(full_run, "metrics.csv"))
+    assert [int(r["update"]) for r in rows] == [2, 4]
+    ev = json.load(open(os.path.join(full_run, "eval.json")))
+    assert ev["episodes"] == 6 and 0.0 <= ev["win_rate"] <= 1.0 and len(ev["win_rate_ci95"]) == 2
+
+
+def test_resume_reaches_the_same_parameters(full_run, tmp_path):
+    import jax
+
+    out = str(tmp_path / "split")
+    assert run.main(TINY + ["--out", out, "--max-chunks", "1", "--no-gif"]) == 0
+    assert [int(r["update"]) for r in rows_of(os.path.join(out, "metrics.csv"))] == [2]
+    assert run.main(TINY + ["--out", out, "--resume", "--no-gif"]) == 0
+    assert rows_of(os.path.join(out, "metrics.csv")) == rows_of(os.path.join(full_run, "metrics.csv"))
+    s1, a = latest_params(full_run)
+    s2, b = latest_params(out)
+    assert s1 == s2 == 4
+    for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_refuses_to_mix_runs_and_bad_input(full_run, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        run.main(TINY + ["--out", full_run])  # same run without --resume
+    assert "--resume" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        run.main(TINY + ["--out", full_run, "--k", "3"])  # a different run
+    assert "different run" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        run.main(TINY + ["--out", str(tmp_path / "none"), "--resume"])
+    for bad, field in ((["--k", "99"], "k"), (["--preset", "huge"], "preset"), (["--set", "lr=-1"], "lr"),
+                       (["--set", "n_minibatches=7"], "n_minibatches"), (["--set", "nope=1"], "nope")):
+        with pytest.raises(SystemExit):
+            run.main(TINY + ["--out", str(tmp_path / "bad")] + bad)
+        assert field in capsys.readouterr().err
+
+
+def test_resume_with_a_corrupt_checkpoint_is_an_error(tmp_path):
+    out = str(tmp_path / "c")
+    assert run.main(TINY + ["--out", out, "--max-chunks", "1", "--no-gif", "--eval-episodes", "2"]) == 0
+    latest = os.path.join(out, "checkpoints", "latest")
+    for root, _, files in os.walk(latest):
+        for f in files:
+            with open(os.path.join(root, f), "wb") as fh:
+                fh.write(b"garbage")
+    assert run.main(TINY + ["--out", out, "--resume", "--no-gif"]) == 2
