@@ -113,7 +113,18 @@ DEFENSE = MapSpec(
     description="two lanes meet at the allies' point; a random share of the enemy comes down each",
 )
 
-MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE)}
+SKIRMISH = MapSpec(
+    name="skirmish",
+    size=(32.0, 32.0),
+    allies=Block(center=(9.0, 16.0), cols=2),
+    squads=(Squad(Block(center=(20.0, 16.0), cols=1), "hold"),),
+    n_allies=6,
+    n_enemies=3,
+    time_limit_s=20.0,
+    description="a trivial map for smoke tests: 6 allies win by walking to 3 holding enemies",
+)
+
+MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, SKIRMISH)}
 
 
 def get_map(name: str) -> MapSpec:
