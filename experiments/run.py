@@ -109,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def train(cfg, out: str, args) -> int:
     import jax
+    import jax.numpy as jnp
     import numpy as np
     from tqdm import tqdm
 
@@ -119,7 +120,16 @@ def train(cfg, out: str, args) -> int:
     trainer = make_train(cfg)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.n_seeds)
     init = jax.jit(jax.vmap(trainer.init))
-    chunk = jax.jit(jax.vmap(trainer.chunk))
+    update_fn = jax.jit(jax.vmap(trainer.update))
+
+    def chunk(state):
+        # updates from the host, not trainer.chunk's scan: see the note in agents/train.update
+        out = []
+        for _ in range(cfg.updates_per_chunk):
+            state, m = update_fn(state)
+            out.append(m)
+        return state, jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *out)  # [S, M]
+
     state = init(keys)
     ckpt = RunCheckpoints(out)
     start_update = 0

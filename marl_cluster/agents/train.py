@@ -225,11 +225,15 @@ def make_train(config: TrainConfig) -> Trainer:
                 stats = new_stats if batch_norm else stats
                 return (params, stats, opt_state, key), (pl, vl, ent, cf, optax.tree.norm(grads))
 
-            carry, out = jax.lax.scan(minibatch, (params, stats, opt_state, key), shuffled)
+            carry, out = jax.lax.scan(minibatch, (params, stats, opt_state, key), shuffled, unroll=True)
             return carry, out
 
+        # Unrolled on purpose: XLA's CPU backend runs convolution gradients inside a while loop
+        # about 5x slower than the same ops at top level (measured: 4 minibatch gradients of the
+        # `fast` net, 1.02 s in a scan, 0.12 s unrolled). So `update` should be jitted on its own
+        # and called from the host; `chunk` and `train` fuse updates into a scan and pay that price.
         (params, stats, opt_state, key), out = jax.lax.scan(
-            epoch, (ts.params, ts.batch_stats, ts.opt_state, key), None, length=config.n_epochs
+            epoch, (ts.params, ts.batch_stats, ts.opt_state, key), None, length=config.n_epochs, unroll=True
         )
         pl, vl, ent, cf, gn = (a.mean() for a in out)
         info = traj.info
