@@ -62,20 +62,69 @@ def evaluate_scripted(
     return out
 
 
+def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest") -> dict:
+    """Evaluate a run directory's checkpoint (`latest` or `best`) over `episodes` battles."""
+    import json
+    import os
+
+    import jax
+
+    from experiments.run import evaluate_run
+    from marl_cluster.agents.train import make_train
+    from marl_cluster.checkpoint import RunCheckpoints
+    from marl_cluster.config import train_config_from_dict
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = train_config_from_dict(json.load(f))
+    trainer = make_train(cfg)
+    like = jax.eval_shape(jax.vmap(trainer.init), jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds))
+    ckpt = RunCheckpoints(run_dir)
+    try:
+        step, state = ckpt.restore_latest(like) if which == "latest" else ckpt.restore_best(like)
+    finally:
+        ckpt.close()
+    out = evaluate_run(trainer, state, cfg, run_dir, episodes, gif=False)
+    out.update({"run": run_dir, "checkpoint": which, "update": step, "policy": "trained"})
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from marl_cluster import parallel
 
     parallel.use_host_devices()  # one XLA device per core: battles are sharded over them
     ap = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__.splitlines()[0])
-    ap.add_argument("map", help=f"map name ({', '.join(sorted(MAPS))})")
+    ap.add_argument("map", help=f"map name ({', '.join(sorted(MAPS))}) or a run directory of experiments.run")
+    ap.add_argument("--checkpoint", default="latest", choices=["latest", "best"], help="for a run directory")
+    ap.add_argument("--with-scripted", action="store_true",
+                    help="for a run directory: also evaluate blob and reference on its map, for comparison")
     ap.add_argument("--policy", default="blob", help=f"scripted army ({', '.join(POLICIES)})")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frame-skip", type=int, default=8)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
+    import os
+
+    if os.path.isdir(args.map):
+        if not os.path.exists(os.path.join(args.map, "config.json")):
+            ap.error(f"{args.map} is a directory but holds no run (no config.json)")
+        if args.episodes < 1:
+            ap.error(f"--episodes must be >= 1, got {args.episodes}")
+        try:
+            res = [evaluate_saved_run(args.map, args.episodes, args.checkpoint)]
+        except (FileNotFoundError, RuntimeError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if args.with_scripted:
+            from experiments.run import json_load
+
+            m = json_load(os.path.join(args.map, "config.json"))["env"]["sim"]["map"]
+            res += [evaluate_scripted(m, p, args.episodes, args.seed) for p in ("blob", "reference")]
+        for r in res:
+            print(json.dumps(r))
+        return 0
     if args.map not in MAPS:
-        ap.error(f"map {args.map!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
+        ap.error(f"map {args.map!r} is unknown and not a run directory; known maps: {', '.join(sorted(MAPS))}")
     if args.policy not in POLICIES:
         ap.error(f"--policy {args.policy!r} is unknown; allowed: {', '.join(POLICIES)}")
     if args.episodes < 1:

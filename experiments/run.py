@@ -44,6 +44,11 @@ def build_config(args):
     return cfg
 
 
+def json_load(path: str):
+    with open(path) as f:
+        return json.load(f)
+
+
 def default_out(cfg) -> str:
     e = cfg.env
     k = "all" if e.decomposition == "independent" else e.k
@@ -170,7 +175,8 @@ def train(cfg, out: str, args) -> int:
         tb.write(rows)
         win = np.array([r["win_rate"] for r in rows])
         mean_win = float(np.nanmean(win)) if np.isfinite(win).any() else float("nan")
-        is_best = np.isfinite(mean_win) and mean_win > best
+        # the first checkpoint is also the first "best", until a chunk measures a win rate
+        is_best = (np.isfinite(mean_win) and mean_win > best) or ckpt.best.latest_step() is None
         best = max(best, mean_win) if np.isfinite(mean_win) else best
         ckpt.save(update, state, best=bool(is_best))
         bar.update(per_chunk * cfg.steps_per_update)

@@ -40,16 +40,23 @@ class RunCheckpoints:
     def restore_latest(self, like):
         """The latest checkpoint restored into the structure of `like`; a clear error if none
         exists or it cannot be read."""
-        step = self.latest.latest_step()
+        return self._restore(self.latest, like)
+
+    def restore_best(self, like):
+        """The best checkpoint (highest chunk win rate so far), like `restore_latest`."""
+        return self._restore(self.best, like)
+
+    def _restore(self, manager, like):
+        step = manager.latest_step()
         if step is None:
-            raise FileNotFoundError(f"no checkpoint under {self.latest.directory}; cannot --resume")
+            raise FileNotFoundError(f"no checkpoint under {manager.directory}")
         abstract = jax.tree_util.tree_map(
             lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype) if hasattr(a, "shape") else a, like
         )
         try:
-            state = self.latest.restore(step, args=self._ocp.args.StandardRestore(abstract))
+            state = manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
         except Exception as e:  # orbax raises many kinds; the user needs to know which file failed
-            raise RuntimeError(f"checkpoint {self.latest.directory}/{step} is unreadable: {e}") from e
+            raise RuntimeError(f"checkpoint {manager.directory}/{step} is unreadable: {e}") from e
         return step, state
 
     def close(self) -> None:

@@ -95,3 +95,12 @@ def test_resume_with_a_corrupt_checkpoint_is_an_error(tmp_path):
             with open(os.path.join(root, f), "wb") as fh:
                 fh.write(b"garbage")
     assert run.main(TINY + ["--out", out, "--resume", "--no-gif"]) == 2
+
+
+def test_evaluate_a_saved_run(full_run, capsys):
+    from experiments import evaluate
+
+    assert evaluate.main([full_run, "--episodes", "4"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["policy"] == "trained" and out["episodes"] == 4 and out["update"] == 4
+    assert evaluate.main([full_run, "--episodes", "4", "--checkpoint", "best"]) == 0
