@@ -89,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=1, help="seeds trained at once (vmapped)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--updates-per-chunk", type=int, default=None)
+    ap.add_argument("--devices", type=int, default=None,
+                    help="local devices to shard the battles over (default: all; on a CPU, one per core)")
     ap.add_argument("--out", default=None, help="run directory (default runs/MAP_DECOMP_kK_PRESET_seedS)")
     ap.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override any config field")
@@ -105,36 +107,28 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
         from marl_cluster.config import config_to_dict
 
+        devices = parallel.resolve_devices(args.devices)
+        parallel.check_divisible("--battles (n_battles)", cfg.env.sim.n_battles, len(devices))
         out = args.out or default_out(cfg)
         prepare_run_dir(out, config_to_dict(cfg), args.resume)
     except ValueError as e:
         ap.error(str(e))
-    return train(cfg, out, args)
+    return train(cfg, out, args, devices)
 
 
-def train(cfg, out: str, args) -> int:
+def train(cfg, out: str, args, devices) -> int:
     import jax
-    import jax.numpy as jnp
     import numpy as np
     from tqdm import tqdm
 
     from marl_cluster import metrics
-    from marl_cluster.agents.train import make_train
+    from marl_cluster.agents.train import compile_trainer, make_train
     from marl_cluster.checkpoint import RunCheckpoints
 
     trainer = make_train(cfg)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.n_seeds)
-    init = jax.jit(jax.vmap(trainer.init))
-    update_fn = jax.jit(jax.vmap(trainer.update))
-
-    def chunk(state):
-        # updates from the host, not trainer.chunk's scan: see the note in agents/train.update
-        out = []
-        for _ in range(cfg.updates_per_chunk):
-            state, m = update_fn(state)
-            out.append(m)
-        return state, jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *out)  # [S, M]
-
+    compiled = compile_trainer(trainer, devices)
+    init, chunk = compiled.init, compiled.chunk
     state = init(keys)
     ckpt = RunCheckpoints(out)
     start_update = 0

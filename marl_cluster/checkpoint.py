@@ -51,7 +51,9 @@ class RunCheckpoints:
         if step is None:
             raise FileNotFoundError(f"no checkpoint under {manager.directory}")
         abstract = jax.tree_util.tree_map(
-            lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype) if hasattr(a, "shape") else a, like
+            lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=getattr(a, "sharding", None))
+            if hasattr(a, "shape") else a,
+            like,
         )
         try:
             state = manager.restore(step, args=self._ocp.args.StandardRestore(abstract))

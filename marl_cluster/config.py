@@ -134,6 +134,7 @@ class EnvConfig:
 
 
 PRESET_NAMES = ("paper", "fast", "smoke")
+BUFFER_NAMES = ("images", "units")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +155,7 @@ class TrainConfig:
     vf_coef: float = 0.5
     ent_coef: float = 0.01
     max_grad_norm: float = 0.5
+    buffer: str = "images"  # what the rollout keeps: "images" (float16) or "units" (re-rasterised)
     updates_per_chunk: int = 10  # updates fused into one jitted call between host logs
     seed: int = 0
     n_seeds: int = 1
@@ -161,6 +163,7 @@ class TrainConfig:
     def __post_init__(self):
         c = "TrainConfig"
         check_choice(c, "preset", self.preset, PRESET_NAMES)
+        check_choice(c, "buffer", self.buffer, BUFFER_NAMES)
         from marl_cluster.agents.networks import PRESETS
 
         want = PRESETS[self.preset].resolution
@@ -177,11 +180,10 @@ class TrainConfig:
         check_float(c, "clip_eps", self.clip_eps, 0.0, lo_open=True)
         for f in ("vf_coef", "ent_coef", "max_grad_norm"):
             check_float(c, f, getattr(self, f), 0.0)
-        batch = self.env.sim.n_battles * self.n_steps
-        if batch % self.n_minibatches:
+        if self.n_steps % self.n_minibatches:
             raise ValueError(
-                f"{c}.n_minibatches={self.n_minibatches} must divide the rollout batch "
-                f"(n_battles {self.env.sim.n_battles} x n_steps {self.n_steps} = {batch})"
+                f"{c}.n_minibatches={self.n_minibatches} must divide n_steps={self.n_steps} "
+                "(each minibatch holds every battle at n_steps / n_minibatches of its rollout steps)"
             )
         if self.n_updates < 1:
             raise ValueError(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import flax.linen
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -145,3 +146,14 @@ def test_smoke_training_learns_the_skirmish():
         ts, m = chunk(ts)
         rates.append(float(m.wins.sum()) / max(float(m.episodes.sum()), 1.0))
     assert rates[-1] >= 0.6 and rates[-1] >= rates[0] + 0.3, rates
+
+
+def test_patch_conv_equals_a_valid_strided_conv():
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 16, 16, 3))
+    patch = networks.PatchConv(5, 4)
+    variables = patch.init(jax.random.PRNGKey(1), x)
+    conv = flax.linen.Conv(5, (4, 4), strides=(4, 4), padding="VALID")
+    want = conv.apply(variables, x)  # nn.Conv's kernel is [p, p, C, F] as well
+    np.testing.assert_allclose(patch.apply(variables, x), want, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="does not divide"):
+        patch.init(jax.random.PRNGKey(1), x[:, :15, :15])

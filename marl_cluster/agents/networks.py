@@ -11,7 +11,13 @@ Masking: the Bi-LSTM skips dead or empty groups (their step leaves the carry unc
 pooled and output values ignore them, so a dead group's input changes nothing else.
 
 Presets (`PRESETS`): `paper` is Table 1 (84 x 84 images, BatchNorm where the table has it);
-`fast` is the CPU-sized default (32 x 32, smaller widths, LayerNorm); `smoke` is tiny, for tests.
+`fast` is the CPU-sized default (32 x 32, smaller widths, LayerNorm, and convolutions whose kernel
+equals their stride, which run as a reshape and one matrix product); `smoke` is tiny, for tests.
+
+Why `fast` uses patch convolutions: XLA's CPU convolutions, and above all their gradients, are
+slow for these small images. Measured at 256 battles x 4 groups, 32 x 32 x 3 images (2-core CPU):
+two convolutions (16 4x4/2, 16 3x3/2) took 144 ms per gradient of the whole actor-critic; a
+16 4x4/4 then 32 2x2/2 encoder took 20 ms as `nn.Conv` and 12 ms as a matrix product.
 """
 
 from __future__ import annotations
@@ -58,7 +64,7 @@ PRESETS: dict[str, NetConfig] = {
     ),
     "fast": NetConfig(
         resolution=32,
-        conv=((16, 4, 2), (16, 3, 2)),
+        conv=((16, 4, 4), (32, 2, 2)),
         pool=(False, False),
         conv_norm=(False, False),
         pre=(128,),
@@ -71,7 +77,7 @@ PRESETS: dict[str, NetConfig] = {
     ),
     "smoke": NetConfig(
         resolution=16,
-        conv=((8, 3, 2),),
+        conv=((8, 4, 4),),
         pool=(False,),
         conv_norm=(False,),
         pre=(32,),
@@ -95,6 +101,27 @@ class _Norm(nn.Module):
         if self.kind == "layer":
             return nn.LayerNorm()(x)
         return x
+
+
+class PatchConv(nn.Module):
+    """A convolution whose kernel equals its stride (no overlap, no padding), computed as a
+    reshape into p x p patches and one matrix product. Same parameters and result as
+    `nn.Conv(features, (p, p), strides=(p, p), padding="VALID")`, which the tests check."""
+
+    features: int
+    patch: int
+
+    @nn.compact
+    def __call__(self, x):  # [..., H, W, C] -> [..., H / p, W / p, features]
+        p = self.patch
+        *lead, h, w, c = x.shape
+        if h % p or w % p:
+            raise ValueError(f"PatchConv: image {h}x{w} does not divide into {p}x{p} patches")
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (p, p, c, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        x = x.reshape(*lead, h // p, p, w // p, p, c)
+        x = jnp.swapaxes(x, -4, -3).reshape(*lead, h // p, w // p, p * p * c)  # patch layout (py, px, c)
+        return x @ kernel.reshape(p * p * c, self.features) + bias
 
 
 class _MaskedLSTM(nn.Module):
@@ -131,7 +158,10 @@ class ActorCritic(nn.Module):
         world = jnp.broadcast_to(obs.world[None], (g,) + obs.world.shape)
         x = jnp.concatenate([obs.local, world], axis=-1)  # [G, R, R, 1 + C]
         for (feat, kern, stride), pool, norm in zip(c.conv, c.pool, c.conv_norm):
-            x = nn.Conv(feat, (kern, kern), strides=(stride, stride), padding="SAME")(x)
+            if kern == stride and x.shape[-2] % kern == 0:
+                x = PatchConv(feat, kern)(x)
+            else:
+                x = nn.Conv(feat, (kern, kern), strides=(stride, stride), padding="SAME")(x)
             if norm:
                 x = _Norm(c.norm)(x, train)
             x = nn.relu(x)

@@ -9,8 +9,12 @@
   * `train(key) -> (state, metrics)`              the whole run as one function, jit/vmap-able
 Many seeds train at once with `jax.vmap` over `init` and `chunk`.
 
-The rollout buffer stores what is cheap (unit positions, health, group labels and centres) and the
-update re-rasterises the images, instead of keeping [T, B, G, R, R, C] floats.
+What the rollout buffer keeps is `TrainConfig.buffer`:
+  * "images" (default): the observation images as float16 (the rollout's policy sees the same
+    rounded images, so old and new log-probabilities agree exactly before the first step);
+  * "units": only unit positions, health and the groups; the update re-rasterises the images.
+    Smaller (for many groups or big batches), but it pays the rasterisation once per epoch.
+`benchmarks/train_throughput.py --buffer images units` measures both.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from flax import struct
 from marl_cluster.agents import networks, ppo
 from marl_cluster.config import TrainConfig
 from marl_cluster.control.decompose import Groups
+from marl_cluster.control.observe import Observation
 from marl_cluster.env import ClusterEnv, EnvInfo, EnvState
 
 
@@ -42,7 +47,7 @@ class ObsSource:
 class Transition:
     """One battle, one decision."""
 
-    source: ObsSource
+    source: ObsSource | Observation  # what `TrainConfig.buffer` keeps of the observation
     raw_action: jnp.ndarray  # [G, 2] pre-tanh sample
     log_prob: jnp.ndarray  # [G]
     value: jnp.ndarray  # []
@@ -94,6 +99,7 @@ class Trainer:
     chunk: callable
     train: callable
     policy: callable  # (variables, obs [B], key, deterministic) -> actions [B, G, 2]
+    fuse_chunk: bool  # whether `chunk`'s scan of updates runs at full speed (no XLA convolutions)
 
 
 def _source(s: EnvState) -> ObsSource:
@@ -109,6 +115,12 @@ def make_train(config: TrainConfig) -> Trainer:
     dist = networks.action_distribution()
     n_battles = config.env.sim.n_battles
     batch_norm = net_cfg.norm == "batch"
+    # XLA's CPU backend runs convolution gradients inside a while loop about 5x slower than the
+    # same ops at top level (measured, `paper`-like convs: 4 minibatch gradients 1.02 s in a scan,
+    # 0.12 s unrolled), so nets with real convolutions unroll the epoch and minibatch loops. Patch
+    # convolutions are matrix products and do not suffer: for `fast` the rolled loops were faster
+    # (2.31 s vs 2.80 s per update at 256 battles), compiled 4x faster and peaked at half the RSS.
+    unroll = any(kern != stride for _, kern, stride in net_cfg.conv)
 
     schedule = (
         optax.linear_schedule(config.lr, 0.0, config.n_updates * config.n_epochs * config.n_minibatches)
@@ -119,6 +131,20 @@ def make_train(config: TrainConfig) -> Trainer:
 
     def observe(src: ObsSource):
         return env.observe_arrays(src.pos, src.health, src.shield, src.groups, env_params)
+
+    keep_images = config.buffer == "images"
+
+    def store(obs: Observation):
+        """What the buffer keeps of one battle's observation (see the module docstring)."""
+        if keep_images:
+            return obs.replace(local=obs.local.astype(jnp.float16), world=obs.world.astype(jnp.float16))
+        return None
+
+    def load(stored) -> Observation:
+        """The observation the network sees, from what `store` kept (or from the units)."""
+        if keep_images:
+            return stored.replace(local=stored.local.astype(jnp.float32), world=stored.world.astype(jnp.float32))
+        return observe(stored)
 
     def apply(variables, obs, train: bool):
         """Network over a batch of battles: (logits [N, G, 4], values [N], new batch_stats)."""
@@ -158,8 +184,11 @@ def make_train(config: TrainConfig) -> Trainer:
         def step(carry, _):
             env_state, key = carry
             key, k_act, k_env = jax.random.split(key, 3)
-            src = jax.vmap(_source)(env_state)
-            obs = jax.vmap(observe)(src)
+            if keep_images:
+                src = jax.vmap(store)(jax.vmap(observe)(jax.vmap(_source)(env_state)))
+            else:
+                src = jax.vmap(_source)(env_state)
+            obs = jax.vmap(load)(src)
             logits, value, _ = apply(variables, obs, train=False)
             raw = dist.sample_no_postprocessing(logits, k_act)  # [B, G, 2]
             log_prob = dist.log_prob(logits, raw)  # [B, G]
@@ -178,7 +207,7 @@ def make_train(config: TrainConfig) -> Trainer:
 
     def loss_fn(params, batch_stats, mb, key):
         variables = {"params": params, **({"batch_stats": batch_stats} if batch_norm else {})}
-        obs = jax.vmap(observe)(mb["source"])
+        obs = jax.vmap(load)(mb["source"])
         logits, value, new_stats = apply(variables, obs, train=True)
         log_prob = dist.log_prob(logits, mb["raw_action"])
         mask = obs.mask
@@ -194,24 +223,33 @@ def make_train(config: TrainConfig) -> Trainer:
         env_state, key, traj, last_value = rollout(ts)
         adv, target = ppo.compute_gae(traj.reward, traj.value, traj.done, last_value, config.gamma,
                                       config.gae_lambda)
-        flat = lambda a: a.reshape((-1,) + a.shape[2:])
         data = {
-            "source": jax.tree_util.tree_map(flat, traj.source),
-            "raw_action": flat(traj.raw_action),
-            "log_prob": flat(traj.log_prob),
-            "value": flat(traj.value),
-            "advantage": flat(adv),
-            "target": flat(target),
-        }
-        n = config.steps_per_update
-        mb_size = n // config.n_minibatches
+            "source": traj.source,
+            "raw_action": traj.raw_action,
+            "log_prob": traj.log_prob,
+            "value": traj.value,
+            "advantage": adv,
+            "target": target,
+        }  # leaves [T, B, ...]
+        n_mb = config.n_minibatches
+        t_mb = config.n_steps // n_mb
 
         def epoch(carry, _):
             params, stats, opt_state, key = carry
             key, k_perm = jax.random.split(key)
-            perm = jax.random.permutation(k_perm, n)
-            shuffled = jax.tree_util.tree_map(lambda a: a[perm].reshape((config.n_minibatches, mb_size) + a.shape[1:]),
-                                              data)
+            # Minibatch j holds every battle at t_mb of its rollout steps, drawn by a per-battle
+            # shuffle of time. So no battle's data ever leaves the device that holds it (the
+            # battle axis is what is sharded), and 1 or N devices form the same minibatches.
+            order = jax.vmap(lambda k: jax.random.permutation(k, config.n_steps))(jax.random.split(k_perm, n_battles))
+            idx = order.reshape(n_battles, n_mb, t_mb)  # [B, M, t]
+
+            def gather(a):  # [T, B, ...] -> [M, B * t, ...]
+                a = jnp.swapaxes(a, 0, 1)  # [B, T, ...]
+                g = jax.vmap(lambda row, i: row[i])(a, idx)  # [B, M, t, ...]
+                g = jnp.swapaxes(g, 0, 1)  # [M, B, t, ...]
+                return g.reshape((n_mb, n_battles * t_mb) + a.shape[2:])
+
+            shuffled = jax.tree_util.tree_map(gather, data)
 
             def minibatch(carry, mb):
                 params, stats, opt_state, key = carry
@@ -225,15 +263,11 @@ def make_train(config: TrainConfig) -> Trainer:
                 stats = new_stats if batch_norm else stats
                 return (params, stats, opt_state, key), (pl, vl, ent, cf, optax.tree.norm(grads))
 
-            carry, out = jax.lax.scan(minibatch, (params, stats, opt_state, key), shuffled, unroll=True)
+            carry, out = jax.lax.scan(minibatch, (params, stats, opt_state, key), shuffled, unroll=unroll)
             return carry, out
 
-        # Unrolled on purpose: XLA's CPU backend runs convolution gradients inside a while loop
-        # about 5x slower than the same ops at top level (measured: 4 minibatch gradients of the
-        # `fast` net, 1.02 s in a scan, 0.12 s unrolled). So `update` should be jitted on its own
-        # and called from the host; `chunk` and `train` fuse updates into a scan and pay that price.
         (params, stats, opt_state, key), out = jax.lax.scan(
-            epoch, (ts.params, ts.batch_stats, ts.opt_state, key), None, length=config.n_epochs, unroll=True
+            epoch, (ts.params, ts.batch_stats, ts.opt_state, key), None, length=config.n_epochs, unroll=unroll
         )
         pl, vl, ent, cf, gn = (a.mean() for a in out)
         info = traj.info
@@ -272,4 +306,52 @@ def make_train(config: TrainConfig) -> Trainer:
         return dist.sample(logits, key)
 
     return Trainer(config=config, env=env, net=net, init=init, update=update, chunk=chunk, train=train,
-                   policy=policy)
+                   policy=policy, fuse_chunk=not unroll)
+
+
+@dataclasses.dataclass(frozen=True)
+class Compiled:
+    """`Trainer.init` and `Trainer.update` vmapped over seeds and jitted over a 1-D device mesh.
+
+    Nothing is donated: after a NaN the caller still holds the last good state. The battle axis
+    of the env state (and with it the rollout and every minibatch) is sharded
+    over the mesh; parameters, optimiser state and keys are replicated. The compiler partitions
+    the program and inserts the all-reduce that averages gradients. One device is the same path.
+    """
+
+    mesh: jax.sharding.Mesh
+    state_sharding: TrainState  # a TrainState of NamedShardings
+    init: callable  # keys [S] -> TrainState with [S] leading axes
+    update: callable  # TrainState -> (TrainState, UpdateMetrics [S])
+    chunk: callable  # TrainState -> (TrainState, UpdateMetrics [S, M]), M = updates_per_chunk
+
+
+def compile_trainer(trainer: Trainer, devices) -> Compiled:
+    """Shard `trainer` over `devices` (a list of jax devices; the battles must divide evenly)."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    from marl_cluster import parallel
+
+    n_battles = trainer.config.env.sim.n_battles
+    parallel.check_divisible("n_battles", n_battles, len(devices))
+    mesh = Mesh(list(devices), (parallel.BATTLE_AXIS,))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    by_battle = NamedSharding(mesh, PartitionSpec(None, parallel.BATTLE_AXIS))  # [S, B, ...]
+    keys = jax.ShapeDtypeStruct((trainer.config.n_seeds, 2), jnp.uint32)
+    shape = jax.eval_shape(jax.vmap(trainer.init), keys)
+    sharding = jax.tree_util.tree_map(lambda _: replicated, shape)
+    sharding = sharding.replace(env_state=jax.tree_util.tree_map(lambda _: by_battle, shape.env_state))
+    init = jax.jit(jax.vmap(trainer.init), in_shardings=replicated, out_shardings=sharding)
+    update = jax.jit(jax.vmap(trainer.update), in_shardings=(sharding,), out_shardings=(sharding, replicated))
+    if trainer.fuse_chunk:
+        chunk = jax.jit(jax.vmap(trainer.chunk), in_shardings=(sharding,), out_shardings=(sharding, replicated))
+    else:  # nets with XLA convolutions: M updates from the host (see the note on `unroll`)
+
+        def chunk(state):
+            out = []
+            for _ in range(trainer.config.updates_per_chunk):
+                state, m = update(state)
+                out.append(m)
+            return state, jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *out)
+
+    return Compiled(mesh=mesh, state_sharding=sharding, init=init, update=update, chunk=chunk)
