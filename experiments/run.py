@@ -84,13 +84,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--decomposition", default="kmeans", help="kmeans | independent | grid")
     ap.add_argument("--k", type=int, default=4, help="groups (kmeans, grid)")
     ap.add_argument("--preset", default="fast", help="paper | fast | smoke")
-    ap.add_argument("--battles", type=int, default=None, help="battles side by side (default 1024)")
+    ap.add_argument("--battles", type=int, default=None, help="battles side by side (default 256)")
     ap.add_argument("--total-steps", default=None, help="environment decisions to train for")
     ap.add_argument("--seeds", type=int, default=1, help="seeds trained at once (vmapped)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--updates-per-chunk", type=int, default=None)
     ap.add_argument("--devices", type=int, default=None,
-                    help="local devices to shard the battles over (default: all; on a CPU, one per core)")
+                    help="devices per process to shard the battles over (default: all; on a CPU, one per core)")
+    ap.add_argument("--coordinator", default=None,
+                    help="host:port of process 0 in a multi-process run (or JAX_COORDINATOR_ADDRESS)")
+    ap.add_argument("--num-processes", type=int, default=None, help="processes in the run (or JAX_NUM_PROCESSES)")
+    ap.add_argument("--process-id", type=int, default=None, help="this process, 0-based (or JAX_PROCESS_ID)")
+    ap.add_argument("--dist-timeout", type=int, default=120,
+                    help="seconds to wait for the other processes at start, or for a silent one to count as dead")
     ap.add_argument("--out", default=None, help="run directory (default runs/MAP_DECOMP_kK_PRESET_seedS)")
     ap.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override any config field")
@@ -101,19 +107,63 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-chunks", type=int, default=None,
                     help="stop after this many chunks in this invocation (continue later with --resume)")
     args = ap.parse_args(argv)
+    from marl_cluster import distributed
+
+    try:
+        dist = distributed.resolve(args.coordinator, args.num_processes, args.process_id, args.dist_timeout)
+    except ValueError as e:
+        ap.error(str(e))
+    distributed.initialize(dist)  # before anything touches a device (building a map does)
     try:
         cfg = build_config(args)
         if args.eval_episodes < 1:
             raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+        out = args.out or default_out(cfg)
+        check_launch(out, dist.num_processes, args.resume)
+    except ValueError as e:
+        ap.error(str(e))
+    try:
         from marl_cluster.config import config_to_dict
 
-        devices = parallel.resolve_devices(args.devices)
+        devices = mesh_devices(args.devices)
         parallel.check_divisible("--battles (n_battles)", cfg.env.sim.n_battles, len(devices))
-        out = args.out or default_out(cfg)
-        prepare_run_dir(out, config_to_dict(cfg), args.resume)
+        if distributed.is_primary():
+            prepare_run_dir(out, config_to_dict(cfg), args.resume)
+            write_launch(out, dist.num_processes)
     except ValueError as e:
         ap.error(str(e))
     return train(cfg, out, args, devices)
+
+
+def mesh_devices(per_process: int | None) -> list:
+    """The first `per_process` local devices of every process (all if None), in process order."""
+    import jax
+
+    from marl_cluster import parallel
+
+    mine = parallel.resolve_devices(per_process)
+    n = len(mine)
+    by_process = {}
+    for d in jax.devices():
+        by_process.setdefault(d.process_index, []).append(d)
+    return [d for p in sorted(by_process) for d in by_process[p][:n]]
+
+
+def check_launch(out: str, processes: int, resume: bool) -> None:
+    """A run resumes on the process count it started with (its battles are split that way)."""
+    path = os.path.join(out, "launch.json")
+    if resume and os.path.exists(path):
+        was = json_load(path)["processes"]
+        if was != processes:
+            raise ValueError(f"--resume: {out} was started on {was} processes; resume it on {was}, not {processes}")
+
+
+def write_launch(out: str, processes: int) -> None:
+    path = os.path.join(out, "launch.json")
+    if not os.path.exists(path):
+        with open(path + ".tmp", "w") as f:
+            json.dump({"processes": processes}, f)
+        os.replace(path + ".tmp", path)
 
 
 def train(cfg, out: str, args, devices) -> int:
@@ -121,15 +171,14 @@ def train(cfg, out: str, args, devices) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from marl_cluster import metrics
+    from marl_cluster import distributed, metrics
     from marl_cluster.agents.train import compile_trainer, make_train
     from marl_cluster.checkpoint import RunCheckpoints
 
+    primary = distributed.is_primary()
     trainer = make_train(cfg)
-    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.n_seeds)
     compiled = compile_trainer(trainer, devices)
-    init, chunk = compiled.init, compiled.chunk
-    state = init(keys)
+    state = compiled.init()
     ckpt = RunCheckpoints(out)
     start_update = 0
     if args.resume:
@@ -138,21 +187,24 @@ def train(cfg, out: str, args, devices) -> int:
         except (FileNotFoundError, RuntimeError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-    csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if args.resume else None)
-    tb = metrics.TensorBoard(os.path.join(out, "tb"))
+    if primary:
+        csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if args.resume else None)
+        tb = metrics.TensorBoard(os.path.join(out, "tb"))
     per_chunk = cfg.updates_per_chunk
     n_chunks = cfg.n_chunks
     done_chunks = start_update // per_chunk
     best = -1.0
     bar = tqdm(total=n_chunks * per_chunk * cfg.steps_per_update, initial=done_chunks * per_chunk *
-               cfg.steps_per_update, unit="step", unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map)
+               cfg.steps_per_update, unit="step", unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map,
+               disable=not primary)
     t0 = time.perf_counter()
     status = "budget spent" if args.max_chunks is None else "paused"
     last = n_chunks if args.max_chunks is None else min(n_chunks, done_chunks + args.max_chunks)
     for c in range(done_chunks, last):
         tc = time.perf_counter()
-        new_state, m = chunk(state)
+        new_state, m = compiled.chunk(state)
         jax.block_until_ready(new_state)
+        m = distributed.host_copy(m)
         if not bool(np.all(np.asarray(m.params_finite))):
             bad = int(np.argmin(np.asarray(m.params_finite).all(axis=1)))
             print(f"\nerror: NaN or inf in the parameters of seed {bad} during updates "
@@ -165,8 +217,9 @@ def train(cfg, out: str, args, devices) -> int:
         dt = time.perf_counter() - tc
         sps = per_chunk * cfg.steps_per_update * cfg.n_seeds / dt
         rows = metrics.chunk_rows(m, update, update * cfg.steps_per_update, time.perf_counter() - t0, sps)
-        csv.write(rows)
-        tb.write(rows)
+        if primary:
+            csv.write(rows)
+            tb.write(rows)
         win = np.array([r["win_rate"] for r in rows])
         mean_win = float(np.nanmean(win)) if np.isfinite(win).any() else float("nan")
         # the first checkpoint is also the first "best", until a chunk measures a win rate
@@ -180,8 +233,10 @@ def train(cfg, out: str, args, devices) -> int:
             status = "solved"
             break
     bar.close()
-    tb.close()
     ckpt.close()
+    if not primary:
+        return 1 if status == "nan" else 0
+    tb.close()
     rows = metrics.read_csv(os.path.join(out, "metrics.csv"))
     if rows:
         metrics.plot_curves(rows, os.path.join(out, "curves.png"), title=f"{cfg.env.sim.map} ({cfg.env.decomposition})")
@@ -201,8 +256,11 @@ def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True)
 
     from experiments.evaluate import wilson_interval
     from marl_cluster.agents.evaluate import make_evaluate, record_policy_episode
+    from marl_cluster.distributed import host_copy
 
-    variables = jax.tree_util.tree_map(lambda a: a[0], {"params": state.params, "batch_stats": state.batch_stats})
+    # a host copy: process 0 evaluates alone, on its own device
+    variables = jax.tree_util.tree_map(lambda a: a[0], host_copy({"params": state.params,
+                                                                  "batch_stats": state.batch_stats}))
     if not variables["batch_stats"]:
         variables = {"params": variables["params"]}
     batch = min(episodes, 500)

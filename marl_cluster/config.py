@@ -111,6 +111,10 @@ class EnvConfig:
     win_bonus: float = 1.0
     loss_penalty: float = 1.0
     timeout_penalty: float = 0.5
+    # potential-based reward for closing in on the enemy (env.ClusterEnv.potential); 0 turns it off.
+    # Without it a random policy on hill never comes within range of the holding enemy, so every
+    # episode times out with zero damage and PPO has nothing to learn from (measured: 60 updates).
+    approach_shaping: float = 1.0
 
     def __post_init__(self):
         c = "EnvConfig"
@@ -124,7 +128,7 @@ class EnvConfig:
         check_int(c, "resolution", self.resolution, 8, 512)
         check_float(c, "action_scale", self.action_scale, 0.0, lo_open=True)
         check_choice(c, "stance", self.stance, STANCE_NAMES)
-        for f in ("win_bonus", "loss_penalty", "timeout_penalty"):
+        for f in ("win_bonus", "loss_penalty", "timeout_penalty", "approach_shaping"):
             check_float(c, f, getattr(self, f), 0.0)
 
     @property
@@ -134,6 +138,7 @@ class EnvConfig:
 
 
 PRESET_NAMES = ("paper", "fast", "smoke")
+TRAIN_BATTLES = 256  # default battles side by side for training (SimConfig's 1024 is for the env alone)
 BUFFER_NAMES = ("images", "units")
 
 
@@ -211,6 +216,8 @@ def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwa
 
     check_choice("TrainConfig", "preset", preset, PRESETS)
     sim_kwargs = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in SimConfig.__dataclass_fields__}
+    # 256 battles: at 2,200 decisions/s an update takes ~2 s, so PPO gets ~30 updates a minute
+    sim_kwargs.setdefault("n_battles", TRAIN_BATTLES)
     env = EnvConfig(sim=SimConfig(map=map_name, **sim_kwargs), resolution=PRESETS[preset].resolution, **env_kwargs)
     return TrainConfig(env=env, preset=preset)
 

@@ -113,6 +113,21 @@ class ClusterEnv:
             pos, frac, groups, self.scenario.n_allies, params.scenario.params.size, self.config.resolution, terrain
         )
 
+    def potential(self, battle: BattleState) -> jnp.ndarray:
+        """[] minus the mean distance from each living ally to its nearest living enemy, as a
+        fraction of the map's diagonal (0 when either side is wiped out)."""
+        na = self.scenario.n_allies
+        alive = battle.alive
+        a_pos, e_pos = battle.pos[:na], battle.pos[na:]
+        d2 = jnp.sum((a_pos[:, None, :] - e_pos[None, :, :]) ** 2, axis=-1)
+        d2 = jnp.where(alive[na:][None, :], d2, jnp.inf)
+        nearest = jnp.sqrt(jnp.min(d2, axis=1))
+        a_alive = alive[:na]
+        any_both = a_alive.any() & alive[na:].any()
+        mean = jnp.where(a_alive & any_both, nearest, 0.0).sum() / jnp.maximum(a_alive.sum(), 1)
+        diag = jnp.sqrt(jnp.sum(jnp.asarray(self.scenario.params.size) ** 2))
+        return jnp.where(any_both, -mean / diag, 0.0)
+
     # ------------------------------------------------------------------ gymnax-style API
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[Observation, EnvState]:
         """A fresh battle, clustered (cold start) and observed."""
@@ -154,7 +169,14 @@ class ClusterEnv:
         reward = (ticks.damage_dealt - ticks.damage_taken) / params.enemy_health
         reward = reward + c.win_bonus * win - c.loss_penalty * loss - c.timeout_penalty * timeout
         done = out != RUNNING
-        ep_ret = state.episode_return + reward
+        ep_ret = state.episode_return + reward  # the task's return, without the shaping below
+        if c.approach_shaping > 0:
+            # potential-based shaping (Ng, Harada & Russell 1999): F = phi(s') - phi(s), phi(end) = 0,
+            # so every episode's shaping sums to -phi(start) and the best policy does not change;
+            # it only tells the learner early that closing in on the enemy is how damage happens
+            phi0 = self.potential(state.battle)
+            phi1 = jnp.where(done, 0.0, self.potential(battle))
+            reward = reward + c.approach_shaping * (phi1 - phi0)
         ep_len = state.episode_length + 1
         new = EnvState(battle=battle, groups=groups, episode_return=ep_ret, episode_length=ep_len)
         info = EnvInfo(

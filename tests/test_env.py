@@ -10,7 +10,7 @@ import pytest
 from marl_cluster.config import EnvConfig, SimConfig
 from marl_cluster.env import ClusterEnv
 
-CFG = EnvConfig(sim=SimConfig(map="hill", n_battles=4), k=4, resolution=16)
+CFG = EnvConfig(sim=SimConfig(map="hill", n_battles=4), k=4, resolution=16, approach_shaping=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +66,32 @@ def test_reward_is_normalised_damage_plus_bonus(env, episode):
         expect = (info.damage_dealt - info.damage_taken) / scale
         expect = expect + CFG.win_bonus * info.win - CFG.loss_penalty * info.loss - CFG.timeout_penalty * info.timeout
         np.testing.assert_allclose(rewards[t], expect, rtol=1e-5, atol=1e-6)
+
+
+def test_approach_shaping_is_potential_based(env, episode):
+    """Same battles, same actions, shaping on: per decision the rewards differ by
+    c * (phi(s') - phi(s)) with phi = 0 at the end, so over a whole episode by -c * phi(start)."""
+    import dataclasses
+
+    e0, params = env
+    (_, first_state), rewards, dones, _, _ = episode
+    c = 2.0
+    e = ClusterEnv(dataclasses.replace(CFG, approach_shaping=c))
+    step = jax.jit(jax.vmap(e.step, in_axes=(0, 0, 0, None)))
+    state = first_state
+    actions = jnp.tile(jnp.array([[1.0, 0.0]]), (4, e.n_groups, 1))
+    phi0 = np.asarray(jax.vmap(e.potential)(first_state.battle))
+    assert np.all(phi0 < 0) and np.all(phi0 >= -1)
+    shaped = []
+    for t in range(rewards.shape[0]):
+        _, state, r, _, _ = step(jax.random.split(jax.random.PRNGKey(t + 1), 4), state, actions, params)
+        shaped.append(np.asarray(r))
+    shaped = np.stack(shaped)
+    for b in range(4):
+        t_end = int(np.argmax(dones[:, b]))
+        assert dones[t_end, b]
+        extra = shaped[: t_end + 1, b].sum() - rewards[: t_end + 1, b].sum()
+        np.testing.assert_allclose(extra, -c * phi0[b], rtol=1e-4, atol=1e-4)
 
 
 def test_group_identity_is_kept_between_decisions(env):

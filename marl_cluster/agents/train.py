@@ -309,6 +309,11 @@ def make_train(config: TrainConfig) -> Trainer:
                    policy=policy, fuse_chunk=not unroll)
 
 
+def seed_keys(seed: int, n_seeds: int) -> jax.Array:
+    """[S] keys, one per vmapped seed of a run with base `seed`."""
+    return jax.random.split(jax.random.PRNGKey(seed), n_seeds)
+
+
 @dataclasses.dataclass(frozen=True)
 class Compiled:
     """`Trainer.init` and `Trainer.update` vmapped over seeds and jitted over a 1-D device mesh.
@@ -321,7 +326,7 @@ class Compiled:
 
     mesh: jax.sharding.Mesh
     state_sharding: TrainState  # a TrainState of NamedShardings
-    init: callable  # keys [S] -> TrainState with [S] leading axes
+    init: callable  # () -> TrainState with [S] leading axes, seeds config.seed .. seed + S - 1
     update: callable  # TrainState -> (TrainState, UpdateMetrics [S])
     chunk: callable  # TrainState -> (TrainState, UpdateMetrics [S, M]), M = updates_per_chunk
 
@@ -337,11 +342,16 @@ def compile_trainer(trainer: Trainer, devices) -> Compiled:
     mesh = Mesh(list(devices), (parallel.BATTLE_AXIS,))
     replicated = NamedSharding(mesh, PartitionSpec())
     by_battle = NamedSharding(mesh, PartitionSpec(None, parallel.BATTLE_AXIS))  # [S, B, ...]
-    keys = jax.ShapeDtypeStruct((trainer.config.n_seeds, 2), jnp.uint32)
-    shape = jax.eval_shape(jax.vmap(trainer.init), keys)
+    cfg = trainer.config
+
+    def init_all():
+        # the keys are made inside the program, so every process builds the same global state
+        return jax.vmap(trainer.init)(seed_keys(cfg.seed, cfg.n_seeds))
+
+    shape = jax.eval_shape(init_all)
     sharding = jax.tree_util.tree_map(lambda _: replicated, shape)
     sharding = sharding.replace(env_state=jax.tree_util.tree_map(lambda _: by_battle, shape.env_state))
-    init = jax.jit(jax.vmap(trainer.init), in_shardings=replicated, out_shardings=sharding)
+    init = jax.jit(init_all, out_shardings=sharding)
     update = jax.jit(jax.vmap(trainer.update), in_shardings=(sharding,), out_shardings=(sharding, replicated))
     if trainer.fuse_chunk:
         chunk = jax.jit(jax.vmap(trainer.chunk), in_shardings=(sharding,), out_shardings=(sharding, replicated))

@@ -1,0 +1,135 @@
+"""End-to-end training throughput: environment decisions per second including the PPO update.
+
+    python -m benchmarks.train_throughput                         # fast + paper, k=4 + independent, hill
+    python -m benchmarks.train_throughput --presets fast --ks 4 --devices 1 2 --json
+    python -m benchmarks.train_throughput --presets fast --ks 4 --buffers images units
+
+A decision is one battle advancing one decision step (frame_skip ticks). One update is a rollout
+of n_steps decisions in every battle (cluster -> observe -> network -> execute -> ticks) and the
+PPO epochs over it, so decisions per second = battles x n_steps / seconds per update. Each
+configuration runs in a fresh subprocess, so its compile time and peak RSS are its own. `k` 45
+means the independent decomposition (every allied unit its own group).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+from benchmarks.common import emit
+
+COLUMNS = [
+    ("map", ""), ("preset", ""), ("decomposition", ""), ("groups", "d"), ("battles", "d"), ("devices", "d"),
+    ("buffer", ""), ("decisions_per_s", ",.0f"), ("update_s", ".2f"), ("compile_s", ".1f"),
+    ("peak_rss_mb", ".0f"),
+]
+
+
+def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str, repeats: int) -> dict:
+    """Time `repeats` PPO updates of one configuration (in a fresh process)."""
+    from marl_cluster import parallel
+
+    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    import dataclasses
+    import time
+
+    from benchmarks.common import peak_rss_mb, time_compiled
+    from marl_cluster.agents.train import compile_trainer, make_train
+    from marl_cluster.config import default_train_config
+
+    decomposition = "independent" if k == 45 else "kmeans"
+    cfg = default_train_config(map_name, preset, n_battles=battles, decomposition=decomposition,
+                               k=4 if k == 45 else k)
+    cfg = dataclasses.replace(cfg, buffer=buffer)
+    devs = parallel.resolve_devices(devices)
+    trainer = make_train(cfg)
+    compiled = compile_trainer(trainer, devs)
+    state = compiled.init()
+    t0 = time.perf_counter()
+    update = compiled.update.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    box = [state]
+
+    def run():
+        box[0], m = update(box[0])
+        return box[0]
+
+    median, times = time_compiled(run, repeats)
+    return {
+        "map": map_name, "preset": preset, "decomposition": decomposition, "groups": cfg.env.n_groups,
+        "battles": battles, "devices": len(devs), "buffer": buffer, "n_steps": cfg.n_steps,
+        "n_epochs": cfg.n_epochs, "decisions_per_update": cfg.steps_per_update,
+        "decisions_per_s": cfg.steps_per_update / median, "update_s": median, "update_times_s": times,
+        "compile_s": compile_s, "peak_rss_mb": peak_rss_mb(),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.train_throughput", description=__doc__.splitlines()[0])
+    ap.add_argument("--map", default="hill")
+    ap.add_argument("--presets", nargs="+", default=["fast", "paper"])
+    ap.add_argument("--ks", nargs="+", type=int, default=[4, 45], help="groups; 45 = independent")
+    ap.add_argument("--battles", nargs="+", type=int, default=[256])
+    ap.add_argument("--devices", nargs="+", type=int, default=[os.cpu_count() or 1],
+                    help="device counts to compare (default: one per core)")
+    ap.add_argument("--buffers", nargs="+", default=["images"], help="images | units")
+    ap.add_argument("--repeats", type=int, default=3, help="timed updates per configuration")
+    ap.add_argument("--json", action="store_true", help="one JSON object per configuration")
+    ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
+    args = ap.parse_args(argv)
+    if args.one:
+        m, p, k, b, d, buf = args.one.split(",")
+        print(json.dumps(measure(m, p, int(k), int(b), int(d), buf, args.repeats)))
+        return 0
+    from marl_cluster.agents.networks import PRESETS
+    from marl_cluster.config import BUFFER_NAMES
+    from marl_cluster.sim.maps import MAPS
+
+    if args.map not in MAPS:
+        ap.error(f"--map {args.map!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
+    for p in args.presets:
+        if p not in PRESETS:
+            ap.error(f"--presets: {p!r} is unknown; known presets: {', '.join(PRESETS)}")
+    for b in args.buffers:
+        if b not in BUFFER_NAMES:
+            ap.error(f"--buffers: {b!r} is unknown; choose from {', '.join(BUFFER_NAMES)}")
+    for name, values in (("--ks", args.ks), ("--battles", args.battles), ("--devices", args.devices)):
+        if any(v < 1 for v in values):
+            ap.error(f"{name} must all be positive, got {values}")
+    for b in args.battles:
+        for d in args.devices:
+            if b % d:
+                ap.error(f"--battles {b} is not divisible by --devices {d}")
+    grid = [(p, k, b, d, buf) for p in args.presets for k in args.ks for b in args.battles
+            for buf in args.buffers for d in args.devices]
+    rows = []
+    for p, k, b, d, buf in grid:
+        one = f"{args.map},{p},{k},{b},{d},{buf}"
+        print(f"  running {one} ...", file=sys.stderr, flush=True)
+        cmd = [sys.executable, "-m", "benchmarks.train_throughput", "--one", one, "--repeats", str(args.repeats)]
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        if out.returncode != 0:
+            print(out.stderr, file=sys.stderr)
+            return out.returncode
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        if args.json:
+            emit([row], COLUMNS, True)
+        else:
+            print(f"  {one}: {row['decisions_per_s']:,.0f} decisions/s", file=sys.stderr)
+    if not args.json:
+        emit(rows, COLUMNS, False)
+        base = {(r["preset"], r["groups"], r["battles"], r["buffer"]): r for r in rows if r["devices"] == 1}
+        for r in rows:
+            b = base.get((r["preset"], r["groups"], r["battles"], r["buffer"]))
+            if b is not None and r["devices"] > 1:
+                print(f"{r['preset']} groups={r['groups']}: {r['devices']} devices / 1 device = "
+                      f"{r['decisions_per_s'] / b['decisions_per_s']:.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""Scale-out for real: 1 device vs 2 devices vs 2 processes (CPU collectives over 127.0.0.1)
+train the same tiny run to the same parameters; bad multi-process settings fail clearly."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from marl_cluster import distributed
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+WORKER = os.path.join(ROOT, "tests", "dist_worker.py")
+
+
+def _env():
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)  # the worker asks for its own device count
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _load(path):
+    with np.load(path) as z:
+        params = [z[f"arr_{i}"] for i in range(len([k for k in z.files if k.startswith("arr_")]))]
+        return params, int(z["episodes"]), int(z["n_devices"]), int(z["local"])
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """The same run three ways, the three started together (each is its own JAX process)."""
+    tmp = tmp_path_factory.mktemp("dist")
+    port = _free_port()
+    coord = f"127.0.0.1:{port}"
+    jobs = {
+        "one_device": [str(tmp / "one.npz"), "1"],
+        "two_devices": [str(tmp / "two.npz"), "2"],
+        "proc0": [str(tmp / "p0.npz"), "1", coord, "2", "0"],
+        "proc1": [str(tmp / "p1.npz"), "1", coord, "2", "1"],
+    }
+    procs = {k: subprocess.Popen([sys.executable, WORKER, *a], env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True) for k, a in jobs.items()}
+    out = {}
+    for k, p in procs.items():
+        try:
+            log, _ = p.communicate(timeout=600)
+        except subprocess.TimeoutExpired:
+            for q in procs.values():
+                q.kill()
+            pytest.fail(f"{k} did not finish in 600 s")
+        assert p.returncode == 0, f"{k} failed:\n{log[-3000:]}"
+        out[k] = _load(jobs[k][0])
+    return out
+
+
+def test_two_processes_hold_identical_parameters(runs):
+    p0, e0, n0, l0 = runs["proc0"]
+    p1, e1, n1, l1 = runs["proc1"]
+    assert (n0, l0) == (2, 1) and (n1, l1) == (2, 1)  # one global mesh of 2 devices, 1 per process
+    assert e0 == e1
+    for a, b in zip(p0, p1):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("other", ["two_devices", "proc0"])
+def test_sharded_runs_equal_the_one_device_run(runs, other):
+    ref, e_ref, n_ref, _ = runs["one_device"]
+    got, e_got, n_got, _ = runs[other]
+    assert n_ref == 1 and n_got == 2
+    assert e_ref == e_got  # the same battles were played
+    for a, b in zip(ref, got):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)  # only the reduction order differs
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"num_processes": 2, "process_id": 0}, "coordinator"),
+        ({"num_processes": 2, "process_id": 2, "coordinator": "127.0.0.1:1234"}, "process_id"),
+        ({"num_processes": 0}, "num_processes"),
+        ({"num_processes": 2, "process_id": 0, "coordinator": "localhost"}, "host:port"),
+    ],
+)
+def test_bad_multi_process_settings_fail_clearly(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        distributed.DistConfig(**kwargs)
+
+
+def test_settings_come_from_flags_then_environment(monkeypatch):
+    monkeypatch.setenv(distributed.ENV_NUM_PROCESSES, "4")
+    monkeypatch.setenv(distributed.ENV_PROCESS_ID, "3")
+    monkeypatch.setenv(distributed.ENV_COORDINATOR, "10.0.0.1:7777")
+    d = distributed.resolve()
+    assert (d.coordinator, d.num_processes, d.process_id) == ("10.0.0.1:7777", 4, 3)
+    assert distributed.resolve(process_id=1).process_id == 1
+    monkeypatch.delenv(distributed.ENV_PROCESS_ID)
+    with pytest.raises(ValueError, match="process id is missing"):
+        distributed.resolve()
+    monkeypatch.setenv(distributed.ENV_NUM_PROCESSES, "two")
+    with pytest.raises(ValueError, match="JAX_NUM_PROCESSES"):
+        distributed.resolve()
+
+
+def test_a_missing_process_is_an_error_not_a_hang(tmp_path):
+    """Process 0 of 2 alone: initialisation gives up after its timeout and the run exits non-zero."""
+    args = [str(tmp_path / "p0.npz"), "1", f"127.0.0.1:{_free_port()}", "2", "0", "5"]
+    p = subprocess.run([sys.executable, WORKER, *args], env=_env(), cwd=ROOT, capture_output=True, text=True,
+                       timeout=180)
+    assert p.returncode != 0
+    assert not (tmp_path / "p0.npz").exists()
+
+
+def test_a_run_resumes_only_on_its_process_count(tmp_path):
+    from experiments.run import check_launch, write_launch
+
+    write_launch(str(tmp_path), 2)
+    check_launch(str(tmp_path), 2, resume=True)
+    with pytest.raises(ValueError, match="started on 2 processes"):
+        check_launch(str(tmp_path), 1, resume=True)
