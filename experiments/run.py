@@ -35,13 +35,13 @@ def build_config(args):
         top["total_steps"] = int(float(args.total_steps))
     if args.updates_per_chunk is not None:
         top["updates_per_chunk"] = args.updates_per_chunk
-    cfg = dataclasses.replace(cfg, **top)
+    # --set first: a tiny --total-steps is only valid once --set n_steps=... has shortened the rollout
     for item in args.set or []:
         if "=" not in item:
             raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
         key, value = item.split("=", 1)
         cfg = override(cfg, key.strip(), value.strip())
-    return cfg
+    return dataclasses.replace(cfg, **top)
 
 
 def json_load(path: str):

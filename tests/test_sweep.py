@@ -1,0 +1,79 @@
+"""The sweep tool on a tiny budget: two configurations, one seed, every artefact, resume, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = ["skirmish", "--k", "2", "--independent", "--seeds", "1", "--preset", "smoke", "--battles", "8",
+        "--total-steps", "64", "--updates-per-chunk", "1", "--set", "n_steps=4", "--set", "n_minibatches=2",
+        "--eval-episodes", "4", "--scripted-episodes", "8"]
+
+
+def sweep(*args, check=True):
+    p = subprocess.run([sys.executable, "-m", "experiments.sweep", *args], cwd=ROOT, capture_output=True, text=True,
+                       timeout=900)
+    if check:
+        assert p.returncode == 0, p.stderr[-3000:]
+    return p
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("sweep") / "s")
+    p = sweep(*TINY, "--out", out)
+    return out, p
+
+
+def test_sweep_writes_every_artefact(tiny):
+    out, p = tiny
+    for name in ("sweep.json", "scripted.json", "curves.csv", "summary.csv", "summary.md", "curves.png", "vs_k.png"):
+        assert os.path.getsize(os.path.join(out, name)) > 0, name
+    with open(os.path.join(out, "summary.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [r["config"] for r in rows] == ["kmeans_k2", "independent"]
+    assert [int(r["k"]) for r in rows] == [2, 6]  # skirmish has 6 allies
+    for r in rows:
+        assert int(r["env_steps"]) == 64 and float(r["peak_rss_mb"]) > 100 and float(r["train_wall_s"]) > 0
+    with open(os.path.join(out, "curves.csv")) as f:
+        curves = list(csv.DictReader(f))
+    assert {r["config"] for r in curves} == {"kmeans_k2", "independent"}
+    with open(os.path.join(out, "scripted.json")) as f:
+        assert set(json.load(f)) == {"blob"}  # skirmish has no reference strategy
+    assert "kmeans_k2" in p.stdout and "independent" in p.stdout  # the table is printed
+
+
+def test_resume_skips_finished_configurations(tiny):
+    out, _ = tiny
+    again = sweep(*TINY, "--out", out, check=False)
+    assert again.returncode != 0 and "--resume" in again.stderr
+    p = sweep(*TINY, "--out", out, "--resume")
+    assert p.stderr.count("finished earlier, skipped") == 2
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["nowhere", "--k", "2"], "unknown"),
+        (["skirmish", "--k"], "at least one"),
+        (["skirmish", "--k", "7"], "out of range"),
+        (["skirmish"], "nothing to sweep"),
+        (["skirmish", "--k", "2", "--preset", "huge"], "preset"),
+    ],
+)
+def test_bad_input_fails_before_training(tmp_path, args, message):
+    p = sweep(*args, "--out", str(tmp_path / "s"), check=False)
+    assert p.returncode == 2 and message in p.stderr
+    assert not os.path.exists(tmp_path / "s" / "sweep.json")
+
+
+def test_a_different_sweep_in_the_same_directory_is_refused(tiny):
+    out, _ = tiny
+    p = sweep(*[a if a != "2" else "3" for a in TINY], "--out", out, "--resume", check=False)
+    assert p.returncode == 2 and "different sweep" in p.stderr
