@@ -77,3 +77,21 @@ def test_a_different_sweep_in_the_same_directory_is_refused(tiny):
     out, _ = tiny
     p = sweep(*[a if a != "2" else "3" for a in TINY], "--out", out, "--resume", check=False)
     assert p.returncode == 2 and "different sweep" in p.stderr
+
+
+def test_report_collects_a_sweep_into_results_md(tiny, tmp_path):
+    out, _ = tiny
+    claims = tmp_path / "claims.md"
+    claims.write_text("Hand-written discussion.")
+    p = subprocess.run([sys.executable, "-m", "experiments.report", out, "--out", str(tmp_path / "docs"),
+                        "--claims", str(claims)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    text = (tmp_path / "docs" / "results.md").read_text()
+    assert "python -m experiments.sweep skirmish --k 2 --independent --seeds 1" in text
+    assert "| kmeans_k2 | 2 | 1 | 64 |" in text and "| independent | 6 | 1 | 64 |" in text
+    assert "Hand-written discussion." in text
+    for name in ("summary.csv", "curves.csv", "scripted.json", "curves.png"):
+        assert (tmp_path / "docs" / "results" / f"skirmish_{name}").exists(), name
+    bad = subprocess.run([sys.executable, "-m", "experiments.report", str(tmp_path)], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and "no finished sweep" in bad.stderr

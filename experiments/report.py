@@ -1,0 +1,158 @@
+"""Collect finished sweeps into docs/results.md: tables, figures and raw CSVs, nothing by hand.
+
+    python -m experiments.report sweeps/hill sweeps/flat sweeps/defense --out docs
+
+For each sweep directory this copies summary.csv, curves.csv, scripted.json, curves.png and
+vs_k.png to OUT/results/MAP_*, and writes OUT/results.md. That file holds, per map, the command
+that re-runs the sweep, its total wall-clock and the summary table, all read from the sweep's
+files. The discussion of the paper's claims comes from a hand-written file (`--claims`, default
+OUT/results/claims.md), which quotes those tables and is inserted as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import shutil
+import sys
+
+
+def machine() -> str:
+    """This machine in one line: CPU model, cores, memory, OS."""
+    model = platform.processor() or "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    mem = ""
+    try:
+        with open("/proc/meminfo") as f:
+            kb = int(f.readline().split()[1])
+        mem = f", {kb / 2**20:.0f} GiB memory"
+    except (OSError, ValueError, IndexError):
+        pass
+    return f"{model}, {os.cpu_count()} cores{mem}, {platform.system()} {platform.release()}, no GPU"
+
+
+def command(ident: dict, out: str) -> str:
+    """The command line that re-runs a sweep, rebuilt from its sweep.json."""
+    ks = [c["k"] for c in ident["configurations"] if c["decomposition"] == "kmeans"]
+    parts = ["python -m experiments.sweep", ident["map"]]
+    if ks:
+        parts += ["--k", *map(str, ks)]
+    if any(c["decomposition"] == "independent" for c in ident["configurations"]):
+        parts.append("--independent")
+    grid = [c for c in ident["configurations"] if c["decomposition"] == "grid"]
+    if grid:
+        parts += ["--grid", "--grid-k", str(grid[0]["k"])]
+    parts += ["--seeds", str(ident["seeds"])]
+    for flag, key in (("--total-steps", "total_steps"), ("--battles", "battles"),
+                      ("--updates-per-chunk", "updates_per_chunk"), ("--eval-episodes", "eval_episodes")):
+        if ident.get(key) is not None:
+            parts += [flag, str(ident[key])]
+    if ident["preset"] != "fast":
+        parts += ["--preset", ident["preset"]]
+    for item in ident.get("set", []):
+        parts += ["--set", item]
+    parts += ["--out", out]
+    return " ".join(parts)
+
+
+def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
+    """Copy one sweep's artefacts; returns (map name, its markdown section)."""
+    from experiments.sweep import markdown_table
+
+    with open(os.path.join(sweep_dir, "sweep.json")) as f:
+        ident = json.load(f)
+    name = ident["map"]
+    for src, dst in (("summary.csv", "summary.csv"), ("curves.csv", "curves.csv"), ("scripted.json", "scripted.json"),
+                     ("curves.png", "curves.png"), ("vs_k.png", "vs_k.png")):
+        if os.path.exists(os.path.join(sweep_dir, src)):
+            shutil.copyfile(os.path.join(sweep_dir, src), os.path.join(results_dir, f"{name}_{dst}"))
+    with open(os.path.join(sweep_dir, "summary.csv")) as f:
+        rows = list(csv.DictReader(f))
+    summary = []
+    for r in rows:
+        d = {}
+        for k, v in r.items():
+            try:
+                d[k] = int(v) if k in ("k", "seeds", "env_steps", "seeds_reaching_80") else float(v)
+            except ValueError:
+                d[k] = v
+        summary.append(d)
+    scripted = None
+    if os.path.exists(os.path.join(sweep_dir, "scripted.json")):
+        with open(os.path.join(sweep_dir, "scripted.json")) as f:
+            scripted = json.load(f)
+    finished = len(summary)
+    asked = len(ident["configurations"])
+    wall = sum(s["train_wall_s"] for s in summary)
+    lines = [
+        f"### {name}",
+        "",
+        f"`{command(ident, os.path.join('sweeps', name))}`",
+        "",
+        f"{finished} of {asked} configurations finished; together they trained for {wall / 60:.1f} min "
+        f"(sum of the configurations' wall-clock, evaluation included).",
+        "",
+        markdown_table(summary, scripted).rstrip(),
+        "",
+        f"![{name}: return and win rate against steps](results/{name}_curves.png)",
+        "",
+    ]
+    if os.path.exists(os.path.join(results_dir, f"{name}_vs_k.png")) and len({s["k"] for s in summary}) > 2:
+        lines += [f"![{name}: against k](results/{name}_vs_k.png)", ""]
+    raw = ", ".join(f"[`{name}_{f}`](results/{name}_{f})" for f in ("summary.csv", "curves.csv", "scripted.json"))
+    lines += [f"Raw data: {raw}.", ""]
+    return name, "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__.splitlines()[0])
+    ap.add_argument("sweeps", nargs="+", help="sweep directories written by experiments.sweep")
+    ap.add_argument("--out", default="docs", help="where results.md and results/ go")
+    ap.add_argument("--claims", default=None, help="hand-written discussion (default OUT/results/claims.md)")
+    args = ap.parse_args(argv)
+    for d in args.sweeps:
+        if not os.path.exists(os.path.join(d, "summary.csv")):
+            ap.error(f"{d} holds no finished sweep (no summary.csv)")
+    results_dir = os.path.join(args.out, "results")
+    os.makedirs(results_dir, exist_ok=True)
+    claims_path = args.claims or os.path.join(results_dir, "claims.md")
+    sections = [map_section(d, results_dir)[1] for d in args.sweeps]
+    text = [
+        "# Results: clustered vs independent control",
+        "",
+        f"Generated by `python -m experiments.report {' '.join(args.sweeps)} --out {args.out}` from the sweeps' "
+        "files; the discussion below the tables is hand-written from them.",
+        "",
+        f"Machine: {machine()}.",
+        "",
+        "Columns: the final win rate is each seed's win rate over the episodes that ended in its last "
+        "chunk of updates (hundreds of battles, more than the paper's last 100 episodes), as mean ± sd "
+        "and min–max over seeds. Steps and wall-clock to 80 % are medians over the seeds that got "
+        "there. Decisions/s is the median over chunks, for all seeds together. Peak RSS is the "
+        "configuration's process. 'Scripted' lines are `experiments.evaluate` over 1,000 episodes.",
+        "",
+        "## Runs",
+        "",
+        *sections,
+    ]
+    if os.path.exists(claims_path):
+        with open(claims_path) as f:
+            text += ["## The paper's claims", "", f.read().strip(), ""]
+    with open(os.path.join(args.out, "results.md"), "w") as f:
+        f.write("\n".join(text) + "\n")
+    print(f"wrote {os.path.join(args.out, 'results.md')}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
