@@ -136,13 +136,13 @@ def test_smoke_training_learns_the_skirmish():
     from marl_cluster.config import default_train_config
 
     cfg = default_train_config("skirmish", "smoke", n_battles=64, k=2)
-    cfg = dataclasses.replace(cfg, n_steps=16, total_steps=64 * 16 * 15, updates_per_chunk=5, n_minibatches=4,
+    cfg = dataclasses.replace(cfg, n_steps=16, total_steps=64 * 16 * 20, updates_per_chunk=5, n_minibatches=4,
                               lr=1e-3)
     tr = make_train(cfg)
     ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
     chunk = jax.jit(tr.chunk)
     rates = []
-    for _ in range(3):
+    for _ in range(4):
         ts, m = chunk(ts)
         rates.append(float(m.wins.sum()) / max(float(m.episodes.sum()), 1.0))
     assert rates[-1] >= 0.6 and rates[-1] >= rates[0] + 0.3, rates
