@@ -346,7 +346,9 @@ def compile_trainer(trainer: Trainer, devices) -> Compiled:
 
     def init_all():
         # the keys are made inside the program, so every process builds the same global state
-        return jax.vmap(trainer.init)(seed_keys(cfg.seed, cfg.n_seeds))
+        # lax.map, not vmap: jaxlib 0.10.2 on CPU deadlocked running vmap(init) over seeds with the
+        # `fast` net (LSTM width 64; width 16 ran), found by bisection. Seeds are initialised in turn.
+        return jax.lax.map(trainer.init, seed_keys(cfg.seed, cfg.n_seeds))
 
     shape = jax.eval_shape(init_all)
     sharding = jax.tree_util.tree_map(lambda _: replicated, shape)
