@@ -278,9 +278,10 @@ def plot_curves(by_config: dict, scripted: dict | None, path: str, map_name: str
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, lo, hi = np.nanmean(g, 0), np.nanmin(g, 0), np.nanmax(g, 0)
-            ax.plot(steps, mean, color=color, label=name)
+            ok = np.isfinite(mean)  # chunks in which no episode ended have no rate to plot
+            ax.plot(steps[ok], mean[ok], "o-", ms=3, color=color, label=name)
             if g.shape[0] > 1:
-                ax.fill_between(steps, lo, hi, color=color, alpha=0.2)
+                ax.fill_between(steps[ok], lo[ok], hi[ok], color=color, alpha=0.2)
     if scripted:
         for policy, style in (("blob", ":"), ("reference", "--")):
             if policy in scripted:

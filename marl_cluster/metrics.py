@@ -121,9 +121,11 @@ def plot_curves(rows: list[dict], path: str, title: str = "") -> None:
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(grid, 0)
             lo, hi = np.nanmin(grid, 0), np.nanmax(grid, 0)
-        ax.plot(steps, mean, color="#1f77b4")
+        ok = np.isfinite(mean)  # chunks in which no episode ended have no rate to plot
+        x = np.asarray(steps)[ok]
+        ax.plot(x, mean[ok], "o-", ms=3, color="#1f77b4")
         if len(seeds) > 1:
-            ax.fill_between(steps, lo, hi, color="#1f77b4", alpha=0.25)
+            ax.fill_between(x, lo[ok], hi[ok], color="#1f77b4", alpha=0.25)
         ax.set_xlabel("environment steps (decisions)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
