@@ -65,6 +65,42 @@ def command(ident: dict, out: str) -> str:
     return " ".join(parts)
 
 
+def return_table(curves_csv: str) -> str:
+    """Per configuration, the mean return over seeds at its first and last chunk with finished
+    episodes, and the first step at which that mean reached the independent configuration's final
+    mean return (the paper's "converges in fewer episodes", read on the return curve)."""
+    import math
+    from collections import defaultdict
+
+    with open(curves_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    by = defaultdict(lambda: defaultdict(list))
+    order = []
+    for r in rows:
+        v = float(r["mean_return"])
+        if r["config"] not in order:
+            order.append(r["config"])
+        if math.isfinite(v):
+            by[r["config"]][int(float(r["env_steps"]))].append(v)
+    curves = {c: sorted((s, sum(v) / len(v)) for s, v in by[c].items()) for c in order if by[c]}
+    ref = curves.get("independent")
+    target = ref[-1][1] if ref else None
+    head = "| configuration | return, first chunk | return, last chunk | change |"
+    head += " steps to reach independent's final return |" if target is not None else ""
+    lines = [head, "|---|---|---|---|" + ("---|" if target is not None else "")]
+    for c, pts in curves.items():
+        line = f"| {c} | {pts[0][1]:.2f} (at {pts[0][0]:,}) | {pts[-1][1]:.2f} (at {pts[-1][0]:,}) | " \
+               f"{pts[-1][1] - pts[0][1]:+.2f} |"
+        if target is not None:
+            hit = next((s for s, v in pts if v >= target), None)
+            line += f" {hit:,} |" if hit is not None else " not reached |"
+        lines.append(line)
+    note = "Mean episode return over seeds (the task's return, without the shaping term)."
+    if target is not None:
+        note += f" Independent's final mean return is {target:.2f}."
+    return note + "\n\n" + "\n".join(lines)
+
+
 def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
     """Copy one sweep's artefacts; returns (map name, its markdown section)."""
     from experiments.sweep import markdown_table
@@ -103,6 +139,8 @@ def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
         f"(sum of the configurations' wall-clock, evaluation included).",
         "",
         markdown_table(summary, scripted).rstrip(),
+        "",
+        return_table(os.path.join(sweep_dir, "curves.csv")),
         "",
         f"![{name}: return and win rate against steps](results/{name}_curves.png)",
         "",
