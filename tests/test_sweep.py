@@ -95,3 +95,25 @@ def test_report_collects_a_sweep_into_results_md(tiny, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "experiments.report", str(tmp_path)], cwd=ROOT, capture_output=True,
                          text=True, timeout=300)
     assert bad.returncode == 2 and "no finished sweep" in bad.stderr
+
+
+def test_summary_figures_by_hand():
+    """Seed 0 crosses 80 % at step 200 (wall 20 s); seed 1 never does; a chunk without finished
+    episodes (NaN) is skipped when reading the final rate."""
+    from experiments.sweep import summarise
+
+    nan = float("nan")
+    rows = [
+        {"seed": 0, "env_steps": 100, "wall_s": 10, "win_rate": 0.5, "mean_return": -1.0, "steps_per_s": 10},
+        {"seed": 0, "env_steps": 200, "wall_s": 20, "win_rate": 0.8, "mean_return": 0.5, "steps_per_s": 10},
+        {"seed": 0, "env_steps": 300, "wall_s": 30, "win_rate": nan, "mean_return": nan, "steps_per_s": 10},
+        {"seed": 1, "env_steps": 100, "wall_s": 10, "win_rate": 0.1, "mean_return": -2.0, "steps_per_s": 30},
+        {"seed": 1, "env_steps": 200, "wall_s": 20, "win_rate": 0.4, "mean_return": -1.0, "steps_per_s": 30},
+        {"seed": 1, "env_steps": 300, "wall_s": 30, "win_rate": 0.6, "mean_return": -0.5, "steps_per_s": 30},
+    ]
+    s = summarise({"name": "kmeans_k2", "decomposition": "kmeans"}, rows,
+                  {"groups": 2, "wall_s": 40.0, "peak_rss_mb": 500.0}, None)
+    assert s["final_win_mean"] == pytest.approx(0.7) and s["final_win_std"] == pytest.approx(0.1)
+    assert (s["final_win_min"], s["final_win_max"]) == (0.6, 0.8)
+    assert s["seeds_reaching_80"] == 1 and s["steps_to_80_median"] == 200 and s["wall_to_80_median_s"] == 20
+    assert s["final_return_mean"] == pytest.approx(0.0) and s["env_steps"] == 300 and s["steps_per_s"] == 20
