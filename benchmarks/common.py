@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import resource
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -46,3 +48,15 @@ def emit(rows: list[dict], columns: list[tuple[str, str]], as_json: bool) -> Non
     print("  ".join(h.rjust(w) for h, w in zip(head, widths)))
     for c in cells:
         print("  ".join(v.rjust(w) for v, w in zip(c, widths)))
+
+
+def run_isolated(module: str, one: str, extra: list[str]) -> dict | None:
+    """Run one configuration as `python -m module --one ONE ...` in a fresh process (so its
+    compile time and peak RSS are its own) and return the JSON row it prints last; None (with
+    its stderr shown) if it failed."""
+    cmd = [sys.executable, "-m", module, "--one", one, *extra]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode != 0:
+        print(out.stderr, file=sys.stderr)
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])

@@ -13,10 +13,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 
-from benchmarks.common import emit
+from benchmarks.common import emit, run_isolated
 
 COLUMNS = [
     ("map", ""),
@@ -193,14 +192,11 @@ def main(argv: list[str] | None = None) -> int:
     grid = [(m, b, d, r) for m in args.maps for b in args.batches for d in args.devices for r in extra]
     for m, b, d, r in grid:
         one = f"{m},{b},{d}" + (f",{r}" if r else "")
-        cmd = [sys.executable, "-m", "benchmarks.env_throughput", "--one", one, "--k", str(args.k),
-               "--chunk", str(args.chunk), "--ticks", str(args.ticks),
-               "--frame-skip", str(args.frame_skip), "--repeats", str(args.repeats)]
-        out = subprocess.run(cmd, capture_output=True, text=True)
-        if out.returncode != 0:
-            print(out.stderr, file=sys.stderr)
-            return out.returncode
-        row = json.loads(out.stdout.strip().splitlines()[-1])
+        row = run_isolated("benchmarks.env_throughput", one,
+                           ["--k", str(args.k), "--chunk", str(args.chunk), "--ticks", str(args.ticks),
+                            "--frame-skip", str(args.frame_skip), "--repeats", str(args.repeats)])
+        if row is None:
+            return 1
         rows.append(row)
         if args.json:
             emit([row], columns, True)

@@ -16,10 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 
-from benchmarks.common import emit
+from benchmarks.common import emit, run_isolated
 
 COLUMNS = [
     ("map", ""), ("preset", ""), ("decomposition", ""), ("groups", "d"), ("battles", "d"), ("devices", "d"),
@@ -109,12 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     for p, k, b, d, buf in grid:
         one = f"{args.map},{p},{k},{b},{d},{buf}"
         print(f"  running {one} ...", file=sys.stderr, flush=True)
-        cmd = [sys.executable, "-m", "benchmarks.train_throughput", "--one", one, "--repeats", str(args.repeats)]
-        out = subprocess.run(cmd, capture_output=True, text=True)
-        if out.returncode != 0:
-            print(out.stderr, file=sys.stderr)
-            return out.returncode
-        row = json.loads(out.stdout.strip().splitlines()[-1])
+        row = run_isolated("benchmarks.train_throughput", one, ["--repeats", str(args.repeats)])
+        if row is None:
+            return 1
         rows.append(row)
         if args.json:
             emit([row], COLUMNS, True)

@@ -55,23 +55,26 @@ def default_out(cfg) -> str:
     return os.path.join("runs", f"{e.sim.map}_{e.decomposition}_k{k}_{cfg.preset}_seed{cfg.seed}")
 
 
+def claim_dir(out: str, name: str, ident: dict, resume: bool, what: str) -> None:
+    """Create `out` holding `ident` as `out/name`, refusing to mix two different {what}s in one
+    directory, to restart one without --resume, or to resume one that is not there."""
+    path = os.path.join(out, name)
+    if os.path.exists(path):
+        if json_load(path) != ident:
+            raise ValueError(f"{out} holds a different {what} (its {name} differs); choose another --out")
+        if not resume:
+            raise ValueError(f"{out} already holds this {what}; pass --resume to continue it or choose another --out")
+    elif resume:
+        raise ValueError(f"--resume: {out} holds no {what} (no {name})")
+    os.makedirs(out, exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump(ident, f, indent=2)
+    os.replace(path + ".tmp", path)
+
+
 def prepare_run_dir(out: str, cfg_dict: dict, resume: bool) -> None:
     """Create the run directory, refusing to mix two different runs in one."""
-    path = os.path.join(out, "config.json")
-    if os.path.exists(path):
-        with open(path) as f:
-            old = json.load(f)
-        if old != cfg_dict:
-            raise ValueError(f"{out} holds a different run (its config.json differs); choose another --out")
-        if not resume:
-            raise ValueError(f"{out} already holds this run; pass --resume to continue it or choose another --out")
-    elif resume:
-        raise ValueError(f"--resume: {out} holds no run (no config.json)")
-    os.makedirs(out, exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(cfg_dict, f, indent=2)
-    os.replace(tmp, path)
+    claim_dir(out, "config.json", cfg_dict, resume, "run")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -239,7 +242,8 @@ def train(cfg, out: str, args, devices) -> int:
     tb.close()
     rows = metrics.read_csv(os.path.join(out, "metrics.csv"))
     if rows:
-        metrics.plot_curves(rows, os.path.join(out, "curves.png"), title=f"{cfg.env.sim.map} ({cfg.env.decomposition})")
+        metrics.plot_curves({cfg.env.decomposition: rows}, os.path.join(out, "curves.png"),
+                            title=f"{cfg.env.sim.map} ({cfg.env.decomposition}): mean over seeds, min-max shaded")
     summary = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=not args.no_gif)
     summary["stopped"] = status
     summary["train_wall_s"] = time.perf_counter() - t0

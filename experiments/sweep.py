@@ -12,7 +12,7 @@ directory with all of `experiments.run`'s artefacts and a `train.log`. The sweep
   * curves.csv       every configuration's metric rows (one per chunk and seed)
   * summary.csv      per configuration: final win rate over seeds, steps and wall-clock to 80 %,
                      total wall-clock, peak RSS (also printed as summary.md)
-  * curves.png       the paper's Figure 3: return and win rate against steps, spread over seeds
+  * curves.png       the paper's Figure 3 (metrics.plot_curves): return and win rate against steps
   * vs_k.png         final win rate, steps to 80 % and wall-clock against k
 """
 
@@ -68,23 +68,6 @@ def sweep_identity(args, configs) -> dict:
         "total_steps": args.total_steps, "battles": args.battles, "preset": args.preset, "set": args.set or [],
         "updates_per_chunk": args.updates_per_chunk, "eval_episodes": args.eval_episodes,
     }
-
-
-def prepare(out: str, ident: dict, resume: bool) -> None:
-    path = os.path.join(out, "sweep.json")
-    if os.path.exists(path):
-        with open(path) as f:
-            old = json.load(f)
-        if old != ident:
-            raise ValueError(f"{out} holds a different sweep (its sweep.json differs); choose another --out")
-        if not resume:
-            raise ValueError(f"{out} already holds this sweep; pass --resume to finish it or choose another --out")
-    elif resume and os.path.exists(out) and os.listdir(out):
-        raise ValueError(f"--resume: {out} holds no sweep (no sweep.json)")
-    os.makedirs(out, exist_ok=True)
-    with open(path + ".tmp", "w") as f:
-        json.dump(ident, f, indent=2)
-    os.replace(path + ".tmp", path)
 
 
 def run_command(args, c: dict, run_dir: str, resume: bool) -> list[str]:
@@ -214,7 +197,9 @@ def write_outputs(out: str, configs: list[dict], scripted: dict | None, map_name
         w.writerows(summary)
     with open(os.path.join(out, "summary.md"), "w") as f:
         f.write(markdown_table(summary, scripted))
-    plot_curves(by_config, scripted, os.path.join(out, "curves.png"), map_name)
+    lines = {f"scripted {p}": v["win_rate"] for p, v in (scripted or {}).items()}
+    metrics.plot_curves(by_config, os.path.join(out, "curves.png"), f"{map_name}: mean over seeds, min–max shaded",
+                        lines)
     plot_vs_k(summary, scripted, os.path.join(out, "vs_k.png"), map_name)
     return summary
 
@@ -247,56 +232,6 @@ def markdown_table(summary: list[dict], scripted: dict | None) -> str:
             f"{p} {v['win_rate']:.3f} win rate over {v['episodes']} episodes" for p, v in scripted.items()
         ) + ".\n"
     return text
-
-
-def _grid(rows, key):
-    import numpy as np
-
-    seeds = sorted({int(r["seed"]) for r in rows})
-    steps = sorted({int(r["env_steps"]) for r in rows})
-    g = np.full((len(seeds), len(steps)), np.nan)
-    for r in rows:
-        g[seeds.index(int(r["seed"])), steps.index(int(r["env_steps"]))] = r[key]
-    return np.array(steps), g
-
-
-def plot_curves(by_config: dict, scripted: dict | None, path: str, map_name: str) -> None:
-    """Figure 3 for the sweep: return and win rate against steps, mean over seeds, min–max shaded."""
-    import warnings
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for i, (name, rows) in enumerate(by_config.items()):
-        color = plt.cm.tab10(i % 10)
-        for ax, key in ((axes[0], "mean_return"), (axes[1], "win_rate")):
-            steps, g = _grid(rows, key)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean, lo, hi = np.nanmean(g, 0), np.nanmin(g, 0), np.nanmax(g, 0)
-            ok = np.isfinite(mean)  # chunks in which no episode ended have no rate to plot
-            ax.plot(steps[ok], mean[ok], "o-", ms=3, color=color, label=name)
-            if g.shape[0] > 1:
-                ax.fill_between(steps[ok], lo[ok], hi[ok], color=color, alpha=0.2)
-    if scripted:
-        for policy, style in (("blob", ":"), ("reference", "--")):
-            if policy in scripted:
-                axes[1].axhline(scripted[policy]["win_rate"], color="k", ls=style, lw=1, label=f"scripted {policy}")
-    axes[0].set_ylabel("episode return")
-    axes[1].set_ylabel("win rate")
-    axes[1].set_ylim(-0.02, 1.02)
-    for ax in axes:
-        ax.set_xlabel("environment steps (decisions)")
-        ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{map_name}: mean over seeds, min–max shaded")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def plot_vs_k(summary: list[dict], scripted: dict | None, path: str, map_name: str) -> None:
@@ -368,7 +303,9 @@ def main(argv: list[str] | None = None) -> int:
             args.total_steps = int(float(args.total_steps))
         ident = sweep_identity(args, configs)
         check_runs_configs(args, configs)
-        prepare(out, ident, args.resume)
+        from experiments.run import claim_dir
+
+        claim_dir(out, "sweep.json", ident, args.resume, "sweep")
     except ValueError as e:
         ap.error(str(e))
 

@@ -102,35 +102,51 @@ class TensorBoard:
             self.writer.close()
 
 
-def plot_curves(rows: list[dict], path: str, title: str = "") -> None:
-    """The paper's Figure 3 for one run: episode return and win rate against environment steps,
-    the mean over seeds with the min-max spread shaded."""
+def seed_band(rows: list[dict], key: str):
+    """(steps, mean, lo, hi) of `key` over seeds per chunk, keeping only chunks where some seed has
+    a finite value (chunks in which no episode ended have no rate)."""
+    seeds = sorted({int(r["seed"]) for r in rows})
+    steps = sorted({int(r["env_steps"]) for r in rows})
+    grid = np.full((len(seeds), len(steps)), np.nan)
+    for r in rows:
+        grid[seeds.index(int(r["seed"])), steps.index(int(r["env_steps"]))] = r[key]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, lo, hi = np.nanmean(grid, 0), np.nanmin(grid, 0), np.nanmax(grid, 0)
+    ok = np.isfinite(mean)
+    return np.asarray(steps)[ok], mean[ok], lo[ok], hi[ok]
+
+
+def plot_curves(curves: dict[str, list[dict]], path: str, title: str = "",
+                win_lines: dict[str, float] | None = None) -> None:
+    """The paper's Figure 3: episode return and win rate against environment steps for each
+    labelled run (`curves`: label -> metric rows), the mean over seeds with the min-max spread
+    shaded; `win_lines` adds labelled horizontal win rates (e.g. the scripted armies)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    seeds = sorted({int(r["seed"]) for r in rows})
-    steps = sorted({int(r["env_steps"]) for r in rows})
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, key, label in ((axes[0], "mean_return", "episode return"), (axes[1], "win_rate", "win rate")):
-        grid = np.full((len(seeds), len(steps)), np.nan)
-        for r in rows:
-            grid[seeds.index(int(r["seed"])), steps.index(int(r["env_steps"]))] = r[key]
-        with warnings.catch_warnings():  # chunks in which no episode ended are NaN gaps
-            warnings.simplefilter("ignore", RuntimeWarning)
-            mean = np.nanmean(grid, 0)
-            lo, hi = np.nanmin(grid, 0), np.nanmax(grid, 0)
-        ok = np.isfinite(mean)  # chunks in which no episode ended have no rate to plot
-        x = np.asarray(steps)[ok]
-        ax.plot(x, mean[ok], "o-", ms=3, color="#1f77b4")
-        if len(seeds) > 1:
-            ax.fill_between(x, lo[ok], hi[ok], color="#1f77b4", alpha=0.25)
-        ax.set_xlabel("environment steps (decisions)")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for i, (label, rows) in enumerate(curves.items()):
+        color = plt.cm.tab10(i % 10)
+        n_seeds = len({int(r["seed"]) for r in rows})
+        for ax, key in ((axes[0], "mean_return"), (axes[1], "win_rate")):
+            x, mean, lo, hi = seed_band(rows, key)
+            ax.plot(x, mean, "o-", ms=3, color=color, label=label)
+            if n_seeds > 1:
+                ax.fill_between(x, lo, hi, color=color, alpha=0.2)
+    for (name, rate), style in zip((win_lines or {}).items(), (":", "--", "-.")):
+        axes[1].axhline(rate, color="k", ls=style, lw=1, label=name)
+    axes[0].set_ylabel("episode return")
+    axes[1].set_ylabel("win rate")
     axes[1].set_ylim(-0.02, 1.02)
+    for ax in axes:
+        ax.set_xlabel("environment steps (decisions)")
+        ax.grid(alpha=0.3)
+    if len(curves) > 1 or win_lines:
+        axes[1].legend(fontsize=7, loc="best")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=90)
     plt.close(fig)

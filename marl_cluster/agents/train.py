@@ -7,7 +7,7 @@
   * `chunk(state) -> (state, UpdateMetrics[M])`   M updates in one `lax.scan`, so the host can log
     and checkpoint between chunks without breaking the fused program
   * `train(key) -> (state, metrics)`              the whole run as one function, jit/vmap-able
-Many seeds train at once with `jax.vmap` over `init` and `chunk`.
+Many seeds train at once: `compile_trainer` vmaps `update` and `chunk` over them (and maps `init`).
 
 What the rollout buffer keeps is `TrainConfig.buffer`:
   * "images" (default): the observation images as float16 (the rollout's policy sees the same
@@ -134,11 +134,9 @@ def make_train(config: TrainConfig) -> Trainer:
 
     keep_images = config.buffer == "images"
 
-    def store(obs: Observation):
-        """What the buffer keeps of one battle's observation (see the module docstring)."""
-        if keep_images:
-            return obs.replace(local=obs.local.astype(jnp.float16), world=obs.world.astype(jnp.float16))
-        return None
+    def store(obs: Observation) -> Observation:
+        """The images as the "images" buffer keeps them (see the module docstring)."""
+        return obs.replace(local=obs.local.astype(jnp.float16), world=obs.world.astype(jnp.float16))
 
     def load(stored) -> Observation:
         """The observation the network sees, from what `store` kept (or from the units)."""
@@ -184,10 +182,9 @@ def make_train(config: TrainConfig) -> Trainer:
         def step(carry, _):
             env_state, key = carry
             key, k_act, k_env = jax.random.split(key, 3)
+            src = jax.vmap(_source)(env_state)
             if keep_images:
-                src = jax.vmap(store)(jax.vmap(observe)(jax.vmap(_source)(env_state)))
-            else:
-                src = jax.vmap(_source)(env_state)
+                src = jax.vmap(store)(jax.vmap(observe)(src))
             obs = jax.vmap(load)(src)
             logits, value, _ = apply(variables, obs, train=False)
             raw = dist.sample_no_postprocessing(logits, k_act)  # [B, G, 2]
@@ -318,10 +315,10 @@ def seed_keys(seed: int, n_seeds: int) -> jax.Array:
 class Compiled:
     """`Trainer.init` and `Trainer.update` vmapped over seeds and jitted over a 1-D device mesh.
 
-    Nothing is donated: after a NaN the caller still holds the last good state. The battle axis
-    of the env state (and with it the rollout and every minibatch) is sharded
-    over the mesh; parameters, optimiser state and keys are replicated. The compiler partitions
-    the program and inserts the all-reduce that averages gradients. One device is the same path.
+    The battle axis of the env state (and with it the rollout and every minibatch) is sharded over
+    the mesh; parameters, optimiser state and keys are replicated. The compiler partitions the
+    program and inserts the all-reduce that averages gradients. One device is the same path.
+    Nothing is donated: after a NaN the caller still holds the last good state.
     """
 
     mesh: jax.sharding.Mesh
