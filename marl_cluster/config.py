@@ -115,6 +115,10 @@ class EnvConfig:
     # Without it a random policy on hill never comes within range of the holding enemy, so every
     # episode times out with zero damage and PPO has nothing to learn from (measured: 60 updates).
     approach_shaping: float = 1.0
+    # a curriculum of starting states: the chance that a training episode starts with the allied
+    # block anywhere in the map's `spawn_region` instead of its usual place. Evaluation always uses
+    # the usual start (EnvParams.spawn_spread = 0).
+    spawn_spread: float = 0.0
 
     def __post_init__(self):
         c = "EnvConfig"
@@ -130,6 +134,16 @@ class EnvConfig:
         check_choice(c, "stance", self.stance, STANCE_NAMES)
         for f in ("win_bonus", "loss_penalty", "timeout_penalty", "approach_shaping"):
             check_float(c, f, getattr(self, f), 0.0)
+        check_float(c, "spawn_spread", self.spawn_spread, 0.0, 1.0)
+        if self.spawn_spread > 0:
+            from marl_cluster.sim.maps import MAPS
+
+            if MAPS[self.sim.map].spawn_region is None:
+                with_region = sorted(m for m, spec in MAPS.items() if spec.spawn_region is not None)
+                raise ValueError(
+                    f"{c}.spawn_spread={self.spawn_spread} needs a map with a spawn_region; "
+                    f"map {self.sim.map!r} has none (maps with one: {with_region})"
+                )
 
     @property
     def n_groups(self) -> int:

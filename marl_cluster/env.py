@@ -35,6 +35,9 @@ class EnvParams:
     scenario: Scenario
     terrain: jnp.ndarray  # [R, R] terrain coverage image (used only with terrain_channel)
     enemy_health: jnp.ndarray  # [] the enemy army's total health + shields, the reward's scale
+    # [] chance that reset starts the allies anywhere in the map's spawn region (EnvConfig.spawn_spread);
+    # `evaluation_params` sets it to 0
+    spawn_spread: jnp.ndarray
 
 
 @struct.dataclass
@@ -83,7 +86,12 @@ class ClusterEnv:
             scenario=sc,
             terrain=jnp.asarray(img),
             enemy_health=(u.max_health[na:] + u.max_shield[na:]).sum(),
+            spawn_spread=jnp.float32(self.config.spawn_spread),
         )
+
+    def evaluation_params(self) -> EnvParams:
+        """`default_params` with every episode starting from the map's usual spawn."""
+        return self.default_params().replace(spawn_spread=jnp.float32(0.0))
 
     @property
     def action_shape(self) -> tuple[int, int]:
@@ -141,7 +149,7 @@ class ClusterEnv:
 
     def _fresh(self, key, params: EnvParams) -> EnvState:
         k_battle, k_cluster = jax.random.split(key)
-        battle = maps.reset(k_battle, params.scenario)
+        battle = maps.reset(k_battle, params.scenario, params.spawn_spread)
         return EnvState(
             battle=battle,
             groups=self.cluster(k_cluster, battle, None),

@@ -92,11 +92,18 @@ def test_actions_move_groups_where_they_should():
         ({"action_scale": -2.0}, "action_scale"),
         ({"decomposition": "voronoi"}, "decomposition"),
         ({"stance": "dance"}, "stance"),
+        ({"spawn_spread": 1.5}, "spawn_spread"),
+        ({"spawn_spread": -0.1}, "spawn_spread"),
     ],
 )
 def test_bad_env_config_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         EnvConfig(sim=SimConfig(map="hill"), **kwargs)
+
+
+def test_spawn_spread_needs_a_map_with_a_spawn_region():
+    with pytest.raises(ValueError, match="spawn_spread.*'flat' has none"):
+        EnvConfig(sim=SimConfig(map="flat"), spawn_spread=0.5)
 
 
 def test_independent_ignores_k_and_uses_the_army():

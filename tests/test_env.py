@@ -9,6 +9,7 @@ import pytest
 
 from marl_cluster.config import EnvConfig, SimConfig
 from marl_cluster.env import ClusterEnv
+from marl_cluster.sim import maps
 
 CFG = EnvConfig(sim=SimConfig(map="hill", n_battles=4), k=4, resolution=16, approach_shaping=0.0)
 
@@ -104,6 +105,16 @@ def test_group_identity_is_kept_between_decisions(env):
     assert same.mean() >= 0.9
     moved = np.linalg.norm(np.asarray(s1.groups.centers) - np.asarray(state.groups.centers), axis=1)
     assert moved.max() < 2.0
+
+
+def test_evaluation_params_start_from_the_usual_spawn():
+    e = ClusterEnv(EnvConfig(sim=SimConfig(map="hill", n_battles=4), spawn_spread=1.0))
+    keys = jax.random.split(jax.random.PRNGKey(0), 64)
+    usual = jax.vmap(lambda k: maps.reset(jax.random.split(k)[0], e.scenario))(keys)
+    _, train = jax.vmap(e.reset, in_axes=(0, None))(keys, e.default_params())
+    _, ev = jax.vmap(e.reset, in_axes=(0, None))(keys, e.evaluation_params())
+    np.testing.assert_array_equal(np.asarray(ev.battle.pos), np.asarray(usual.pos))
+    assert np.abs(np.asarray(train.battle.pos - usual.pos)).max() > 1.0
 
 
 @pytest.mark.parametrize("decomposition", ["independent", "grid"])

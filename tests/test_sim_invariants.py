@@ -161,6 +161,48 @@ def test_spawns_are_legal_on_every_map():
         assert d.min() >= 2 * float(r[0]) - 1e-4, name
 
 
+def test_spawn_curriculum_moves_only_the_allies_and_stays_legal():
+    """reset(..., spread=p): about a fraction p of the allied blocks start elsewhere in the map's
+    spawn_region, every start is legal, and nothing else about the battle changes."""
+    scenario = maps.make_scenario("hill")
+    keys = jax.random.split(jax.random.PRNGKey(3), 512)
+    usual = jax.vmap(lambda k: maps.reset(k, scenario))(keys)
+    spread = jax.vmap(lambda k: maps.reset(k, scenario, 0.5))(keys)
+    na = scenario.n_allies
+    moved = np.abs(np.asarray(usual.pos[:, :na] - spread.pos[:, :na])).max(axis=(1, 2)) > 1e-5
+    assert 0.4 < moved.mean() < 0.6
+    np.testing.assert_array_equal(np.asarray(usual.pos[:, na:]), np.asarray(spread.pos[:, na:]))
+    # the block moves rigidly: every unit by the same shift
+    shift = np.asarray(spread.pos[:, :na] - usual.pos[:, :na])
+    np.testing.assert_allclose(shift, np.broadcast_to(shift[:, :1], shift.shape), atol=1e-4)
+    centre = np.asarray(spread.pos[moved, :na].mean(1))
+    x0, y0, x1, y1 = maps.HILL.spawn_region
+    j = maps.HILL.army_jitter + 1e-3
+    assert (centre[:, 0] >= x0 - j).all() and (centre[:, 0] <= x1 + j).all()
+    assert (centre[:, 1] >= y0 - j).all() and (centre[:, 1] <= y1 + j).all()
+    assert np.ptp(centre[:, 1]) > 0.8 * (y1 - y0)  # it does reach both ends of the ridge
+    r = scenario.params.units.radius
+    inside = jax.vmap(terrain.inside, in_axes=(0, None, None))(spread.pos, r, scenario.params.terrain)
+    assert not np.asarray(inside).any()
+    p = np.asarray(spread.pos)
+    assert p.min() >= float(r[0]) and (p[..., 0].max() <= 64 - float(r[0])) and (p[..., 1].max() <= 48 - float(r[0]))
+    # spread 0 is the usual start exactly, and a map without a region ignores spread
+    same = jax.vmap(lambda k: maps.reset(k, scenario, 0.0))(keys)
+    np.testing.assert_array_equal(np.asarray(same.pos), np.asarray(usual.pos))
+    flat = maps.make_scenario("flat")
+    a = maps.reset(keys[0], flat)
+    b = maps.reset(keys[0], flat, 1.0)
+    np.testing.assert_array_equal(np.asarray(a.pos), np.asarray(b.pos))
+
+
+def test_spawn_region_that_does_not_fit_is_refused():
+    import dataclasses
+
+    bad = dataclasses.replace(maps.HILL, spawn_region=(6.0, 9.0, 29.0, 39.0))  # the block would touch the ridge
+    with pytest.raises(ValueError, match="spawn_region"):
+        maps.make_scenario(bad)
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [

@@ -12,7 +12,7 @@ def make_evaluate(trainer, n_episodes: int, deterministic: bool = True):
     """A jitted `(variables, key) -> dict of [n_episodes] arrays` (outcome, return, allies alive)
     that plays `n_episodes` battles side by side to their end under the trainer's policy."""
     env = trainer.env
-    params = env.default_params()
+    params = env.evaluation_params()
     n_dec = -(-params.scenario.params.time_limit // env.config.sim.frame_skip)
 
     def run(variables, key):
@@ -49,7 +49,7 @@ def record_policy_episode(trainer, variables, key):
     from marl_cluster.sim import physics, rollout
 
     env = trainer.env
-    params = env.default_params()
+    params = env.evaluation_params()
     sc = params.scenario
     na = env.scenario.n_allies
     fs = env.config.sim.frame_skip

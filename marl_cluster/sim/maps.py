@@ -57,6 +57,9 @@ class MapSpec:
     split: tuple[float, float] | None = None
     objective: tuple[float, float, float] | None = None  # (x, y, radius) enemies try to hold
     capture_s: float = 2.0
+    # (x0, y0, x1, y1): where a spawn curriculum (`reset(..., spread=p)`) may put the allied block's
+    # centre instead of its usual place; None: the map has no such region
+    spawn_region: tuple[float, float, float, float] | None = None
     description: str = ""
 
 
@@ -91,6 +94,8 @@ HILL = MapSpec(
     terrain=((30.0, 8.0, 34.0, 22.6), (30.0, 25.4, 34.0, 40.0)),
     # crowds no longer compress: the three-group win now takes ~65 s on average, 60 s timed it out
     time_limit_s=90.0,
+    # anywhere on the allies' side of the ridge, including in front of either end of it
+    spawn_region=(6.0, 9.0, 24.0, 39.0),
     description="a ridge with one narrow passage; the enemy holds a concave round the passage exit",
 )
 
@@ -147,6 +152,8 @@ class Spawn:
     split: jnp.ndarray  # [2] (lo, hi) fraction of the enemies that squad 0 gets, if has_split
     army_jitter: float
     unit_jitter: float
+    ally_center: jnp.ndarray  # [2] centre of ally_slots
+    region: jnp.ndarray  # [4] (x0, y0, x1, y1) spawn-curriculum region for that centre (NaN: none)
     has_split: bool = struct.field(pytree_node=False, default=False)
 
 
@@ -200,6 +207,15 @@ def make_scenario(
     squad_slots = np.stack([s.formation.slots(ne) for s in spec.squads])
     # with a random split every squad may receive all enemies, so check every squad's full layout
     capacity = _placeable(spec, ally_slots, squad_slots, ut.radius)
+    if capacity is None and spec.spawn_region is not None:
+        x0, y0, x1, y1 = spec.spawn_region
+        centre = ally_slots.mean(0)
+        for corner in ((x0, y0), (x0, y1), (x1, y0), (x1, y1)):  # a box region: corners suffice
+            moved = ally_slots - centre + np.asarray(corner, np.float32)
+            capacity = _placeable(spec, moved, squad_slots, ut.radius)
+            if capacity is not None:
+                capacity = f"spawn_region corner {corner}: {capacity}"
+                break
     if capacity is not None:
         raise ValueError(capacity)
 
@@ -239,6 +255,8 @@ def make_scenario(
         split=jnp.asarray(split),
         army_jitter=spec.army_jitter,
         unit_jitter=spec.unit_jitter,
+        ally_center=jnp.asarray(ally_slots.mean(0)),
+        region=jnp.asarray(spec.spawn_region if spec.spawn_region else (np.nan,) * 4, jnp.float32),
         has_split=spec.split is not None,
     )
     return Scenario(params=params, spawn=spawn, name=spec.name)
@@ -277,12 +295,21 @@ def _placeable(spec: MapSpec, ally_slots: np.ndarray, squad_slots: np.ndarray, r
     return None
 
 
-def reset(key: jax.Array, scenario: Scenario) -> BattleState:
-    """A fresh battle: jittered spawn, enemy squads (randomly split on maps with a split)."""
+def reset(key: jax.Array, scenario: Scenario, spread=0.0) -> BattleState:
+    """A fresh battle: jittered spawn, enemy squads (randomly split on maps with a split).
+
+    `spread` ([] float in [0, 1], may be traced): the chance that the allied block starts, instead
+    of at its usual place, centred uniformly at random in the map's `spawn_region` (a curriculum of
+    starting states; maps without a region ignore it). The other draws do not depend on it.
+    """
     sp = scenario.spawn
     na, ne = scenario.n_allies, scenario.n_enemies
     k_army, k_unit, k_split = jax.random.split(key, 3)
     shift = jax.random.uniform(k_army, (2, 2), minval=-sp.army_jitter, maxval=sp.army_jitter)
+    k_use, k_where = jax.random.split(jax.random.fold_in(key, 1))
+    use = (jax.random.uniform(k_use) < spread) & ~jnp.isnan(sp.region[0])
+    where = sp.region[:2] + jax.random.uniform(k_where, (2,)) * (sp.region[2:] - sp.region[:2])
+    shift = shift.at[0].add(jnp.where(use, where - sp.ally_center, 0.0))
     wiggle = jax.random.uniform(k_unit, (na + ne, 2), minval=-sp.unit_jitter, maxval=sp.unit_jitter)
 
     # squad membership: enemy i belongs to the first squad whose cumulative count exceeds i
