@@ -62,14 +62,14 @@ def evaluate_scripted(
     return out
 
 
-def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest") -> dict:
-    """Evaluate a run directory's checkpoint (`latest` or `best`) over `episodes` battles."""
+def load_run(run_dir: str, which: str = "latest"):
+    """(config, trainer, train state with a leading seed axis) of a run directory's checkpoint
+    (`latest` or `best`)."""
     import json
     import os
 
     import jax
 
-    from experiments.run import evaluate_run
     from marl_cluster.agents.train import make_train
     from marl_cluster.checkpoint import RunCheckpoints
     from marl_cluster.config import train_config_from_dict
@@ -83,6 +83,14 @@ def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest") -> di
         step, state = ckpt.restore_latest(like) if which == "latest" else ckpt.restore_best(like)
     finally:
         ckpt.close()
+    return cfg, trainer, state, step
+
+
+def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest") -> dict:
+    """Evaluate a run directory's checkpoint (`latest` or `best`) over `episodes` battles."""
+    from experiments.run import evaluate_run
+
+    cfg, trainer, state, step = load_run(run_dir, which)
     out = evaluate_run(trainer, state, cfg, run_dir, episodes, gif=False)
     out.update({"run": run_dir, "checkpoint": which, "update": step, "policy": "trained"})
     return out

@@ -157,3 +157,22 @@ def test_patch_conv_equals_a_valid_strided_conv():
     np.testing.assert_allclose(patch.apply(variables, x), want, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="does not divide"):
         patch.init(jax.random.PRNGKey(1), x[:, :15, :15])
+
+
+def test_policy_trajectories_match_the_evaluation():
+    """agents.evaluate.make_trajectories plays the same battles as make_evaluate (same key)."""
+    from marl_cluster.agents.evaluate import make_evaluate, make_trajectories
+    from marl_cluster.agents.train import make_train
+    from marl_cluster.config import default_train_config
+    from marl_cluster.sim.types import WIN
+
+    cfg = default_train_config("skirmish", "smoke", n_battles=8, k=2)
+    tr = make_train(cfg)
+    ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    variables = {"params": ts.params}
+    key = jax.random.PRNGKey(3)
+    ev = make_evaluate(tr, 16, deterministic=True)(variables, key)
+    traj = make_trajectories(tr, 16, deterministic=True)(variables, key)
+    np.testing.assert_array_equal(np.asarray(traj.outcome == WIN), np.asarray(ev["win"]))
+    alive_end = (np.asarray(traj.hp[-1])[:, : tr.env.scenario.n_allies] > 0).sum(1)
+    np.testing.assert_array_equal(alive_end, np.asarray(ev["allies_alive"]))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from marl_cluster.config import SimConfig
-from marl_cluster.sim import maps, physics, rollout, terrain
+from marl_cluster.sim import maps, physics, rollout, scripted, terrain
 from marl_cluster.sim.types import Orders
 
 N_BATTLES, N_DECISIONS, FRAME_SKIP = 6, 40, 8
@@ -225,3 +225,15 @@ def test_too_many_units_for_the_map():
         SimConfig(map="hill", n_allies=400)
     with pytest.raises(ValueError, match="unknown"):
         maps.get_map("moon")
+
+
+def test_trajectories_end_where_the_played_episodes_end():
+    scenario = maps.make_scenario("skirmish")
+    key = jax.random.PRNGKey(5)
+    tr = rollout.make_trajectories(scenario, scripted.blob, 8)(key)
+    final = rollout.make_play(scenario, scripted.blob, 8)(key)
+    np.testing.assert_array_equal(np.asarray(tr.outcome), np.asarray(final.outcome))
+    np.testing.assert_allclose(np.asarray(tr.pos[-1]), np.asarray(final.pos), atol=1e-5)
+    u = scenario.params.units
+    np.testing.assert_allclose(np.asarray(tr.hp[0]), np.broadcast_to(u.max_health + u.max_shield, tr.hp[0].shape))
+    assert tr.pos.shape[0] == rollout.n_decisions(scenario, 8) + 1

@@ -42,6 +42,41 @@ def make_evaluate(trainer, n_episodes: int, deterministic: bool = True):
     return jax.jit(run)
 
 
+def make_trajectories(trainer, n_episodes: int, deterministic: bool = False):
+    """A jitted `(variables, key) -> sim.rollout.Trajectory` of `n_episodes` battles played to their
+    end under the trainer's policy (sampled by default: the behaviour the agent was trained with),
+    from the map's usual spawn."""
+    from marl_cluster.sim.rollout import Trajectory
+
+    env = trainer.env
+    params = env.evaluation_params()
+    n_dec = -(-params.scenario.params.time_limit // env.config.sim.frame_skip)
+
+    def run(variables, key):
+        k_reset, key = jax.random.split(key)
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n_episodes), params)
+
+        def step(carry, _):
+            obs, state, key = carry
+            key, k_act, k_env = jax.random.split(key, 3)
+            actions = trainer.policy(variables, obs, k_act, deterministic)
+            obs, state, _, _, _ = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))(
+                jax.random.split(k_env, n_episodes), state, actions, params
+            )
+            b = state.battle
+            return (obs, state, key), (b.pos, b.health + b.shield)
+
+        b0 = state.battle
+        (_, state, _), (pos, hp) = jax.lax.scan(step, (obs, state, key), None, length=n_dec)
+        return Trajectory(
+            pos=jnp.concatenate([b0.pos[None], pos]),
+            hp=jnp.concatenate([(b0.health + b0.shield)[None], hp]),
+            outcome=state.battle.outcome,
+        )
+
+    return jax.jit(run)
+
+
 def record_policy_episode(trainer, variables, key):
     """One battle tick by tick under the policy (deterministic), for the viewer: states [T+1]
     and tick infos [T], T = the map's time limit."""

@@ -27,6 +27,15 @@ class StepInfo:
     damage_taken: jnp.ndarray  # []
 
 
+@struct.dataclass
+class Trajectory:
+    """Battles sampled once per decision, for behaviour analysis: T decisions, B battles, U units."""
+
+    pos: jnp.ndarray  # [T+1, B, U, 2] positions at the start and after every decision
+    hp: jnp.ndarray  # [T+1, B, U] health + shields (0: dead)
+    outcome: jnp.ndarray  # [B] int32 at the end
+
+
 def reset_batch(key: jax.Array, scenario: Scenario, n_battles: int) -> BattleState:
     """`n_battles` fresh battles; every leaf gets a leading [B] axis."""
     return jax.vmap(maps.reset, in_axes=(0, None))(jax.random.split(key, n_battles), scenario)
@@ -97,6 +106,30 @@ def make_play(
 
     run = parallel.over_devices(run, devices)
     return jax.jit(lambda key: run(reset_batch(key, scenario, n_battles)))
+
+
+def make_trajectories(
+    scenario: Scenario, controller: Controller, n_battles: int, frame_skip: int = 8
+) -> Callable[[jax.Array], Trajectory]:
+    """A jitted `key -> Trajectory` of `n_battles` scripted episodes played to their end."""
+    n_dec = n_decisions(scenario, frame_skip)
+    step = jax.vmap(lambda s: decision_step(s, scenario, controller, frame_skip)[0])
+
+    def run(key):
+        state = reset_batch(key, scenario, n_battles)
+
+        def body(s, _):
+            s = step(s)
+            return s, (s.pos, s.health + s.shield)
+
+        final, (pos, hp) = jax.lax.scan(body, state, None, length=n_dec)
+        return Trajectory(
+            pos=jnp.concatenate([state.pos[None], pos]),
+            hp=jnp.concatenate([(state.health + state.shield)[None], hp]),
+            outcome=final.outcome,
+        )
+
+    return jax.jit(run)
 
 
 def record_episode(
