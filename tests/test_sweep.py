@@ -26,7 +26,7 @@ def sweep(*args, check=True):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("sweep") / "s")
+    out = str(tmp_path_factory.mktemp("sweep") / "skirmish")
     p = sweep(*TINY, "--out", out)
     return out, p
 
@@ -83,13 +83,22 @@ def test_report_collects_a_sweep_into_results_md(tiny, tmp_path):
     out, _ = tiny
     claims = tmp_path / "claims.md"
     claims.write_text("Hand-written discussion.")
+    lanes_dir = tmp_path / "lanes"
+    lanes_dir.mkdir()
+    policy = {"win_rate": 0.5, "allocation_corr": None, "allocation_error": 0.25, "in_centre_at_contact": 0.75,
+              "reserve_share": 0.5, "reserve_to_weaker": 0.125, "reserve_to_other": 0.0}
+    (lanes_dir / "lanes.json").write_text(json.dumps({"map": "defense", "episodes": 8, "lookahead": 20, "seed": 0,
+                                                      "runs": ["r1"], "policies": {"blob": policy}}))
     p = subprocess.run([sys.executable, "-m", "experiments.report", out, "--out", str(tmp_path / "docs"),
-                        "--claims", str(claims)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                        "--claims", str(claims), "--lanes", str(lanes_dir)], cwd=ROOT, capture_output=True,
+                       text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     text = (tmp_path / "docs" / "results.md").read_text()
     assert "python -m experiments.sweep skirmish --k 2 --independent --seeds 1" in text
     assert "| kmeans_k2 | 2 | 1 | 64 |" in text and "| independent | 6 | 1 | 64 |" in text
     assert "Hand-written discussion." in text
+    assert "| blob | 0.50 | – | 0.25 | 0.75 | 0.50 | 0.12 | 0.00 |" in text
+    assert (tmp_path / "docs" / "results" / "defense_lanes.json").exists()
     for name in ("summary.csv", "curves.csv", "scripted.json", "curves.png"):
         assert (tmp_path / "docs" / "results" / f"skirmish_{name}").exists(), name
     bad = subprocess.run([sys.executable, "-m", "experiments.report", str(tmp_path)], cwd=ROOT, capture_output=True,

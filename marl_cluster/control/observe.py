@@ -75,18 +75,16 @@ def observe(
     """
     wx = hat_weights(pos[:, 0], size[0], resolution)
     wy = hat_weights(pos[:, 1], size[1], resolution)
-    u = pos.shape[0]
-    team = jnp.arange(u) < n_allies
+    na = n_allies
     n_groups = groups.centers.shape[0]
-    # per-image unit weights: the G local images, then the two global channels
-    member = (groups.labels[:, None] == jnp.arange(n_groups)[None, :]) & (groups.labels[:, None] >= 0)
-    member = jnp.concatenate([member, jnp.zeros((u - n_allies, n_groups), bool)])
-    weights = jnp.concatenate(
-        [member, team[:, None], ~team[:, None]], axis=1
-    ).astype(jnp.float32) * frac[:, None]
-    images = splat(wy, wx, weights)  # [G + 2, R, R]
-    local = images[:n_groups, :, :, None]
-    world = jnp.moveaxis(images[n_groups:], 0, -1)
+    # allies splat into their group's image and the allies channel, enemies only into theirs:
+    # two small products instead of one of all units into G + 2 images, 2.5x less work
+    member = groups.labels[:, None] == jnp.arange(n_groups)[None, :]
+    w_allies = jnp.concatenate([member.astype(jnp.float32), jnp.ones((na, 1), jnp.float32)], axis=1)
+    allies = splat(wy[:na], wx[:na], w_allies * frac[:na, None])  # [G + 1, R, R]
+    enemies = splat(wy[na:], wx[na:], frac[na:, None])[0]  # [R, R]
+    local = allies[:n_groups, :, :, None]
+    world = jnp.stack([allies[n_groups], enemies], axis=-1)
     if terrain is not None:
         world = jnp.concatenate([world, terrain[:, :, None]], axis=-1)
     units = jnp.concatenate([pos / size, frac[:, None], (frac > 0)[:, None].astype(jnp.float32)], axis=1)
