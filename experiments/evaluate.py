@@ -1,6 +1,10 @@
 """Evaluate an army on a map and print one JSON object (or a short table).
 
     python -m experiments.evaluate hill --policy blob --episodes 1000 --json
+    python -m experiments.evaluate hill --policy groups --k 3 --stance attack_move   # through the env
+
+`--policy groups` plays a hand-written group-level policy (`control.group_scripted`) through the
+decision-level environment, i.e. with exactly the interface a learner has.
 """
 
 from __future__ import annotations
@@ -62,6 +66,62 @@ def evaluate_scripted(
     return out
 
 
+def evaluate_groups(map_name: str, episodes: int, k: int, stance: str, seed: int = 0, chunk: int = 500) -> dict:
+    """Play `control.group_scripted`'s policy for `map_name` through `ClusterEnv` (k K-means
+    groups, members following with `stance`); returns the summary dict."""
+    import jax
+    import numpy as np
+
+    from marl_cluster.config import EnvConfig, SimConfig
+    from marl_cluster.control.group_scripted import GROUP_POLICIES
+    from marl_cluster.env import ClusterEnv
+    from marl_cluster.sim.types import LOSS, TIMEOUT, WIN
+
+    if map_name not in GROUP_POLICIES:
+        raise ValueError(f"map {map_name!r} has no group-level policy; maps with one: {sorted(GROUP_POLICIES)}")
+    cfg = EnvConfig(sim=SimConfig(map=map_name, n_battles=1), k=k, stance=stance, resolution=8)
+    env = ClusterEnv(cfg)
+    params = env.evaluation_params()
+    policy = GROUP_POLICIES[map_name]
+    n_dec = -(-params.scenario.params.time_limit // cfg.sim.frame_skip)
+    na = env.scenario.n_allies
+
+    n = min(chunk, episodes)
+
+    @jax.jit
+    def play(key):
+        k_reset, key = jax.random.split(key)
+        _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
+
+        def body(state, k_step):
+            acts = jax.vmap(lambda s: policy(s.groups, s.battle, env.scenario, cfg.action_scale))(state)
+            _, new, _, _, _ = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))(
+                jax.random.split(k_step, n), state, acts, params)
+            return new, None
+
+        state, _ = jax.lax.scan(body, state, jax.random.split(key, n_dec))
+        # episode_return is the task's return (without the approach shaping); a finished battle adds nothing
+        return state.battle.outcome, state.battle.alive[:, :na].sum(1), state.episode_return
+
+    t0 = time.perf_counter()
+    outs, alive, rets = [], [], []
+    key = jax.random.PRNGKey(seed)
+    while sum(len(o) for o in outs) < episodes:
+        key, sub = jax.random.split(key)
+        o, a, r = (np.asarray(x) for x in play(sub))
+        take = episodes - sum(len(x) for x in outs)
+        outs.append(o[:take])
+        alive.append(a[:take])
+        rets.append(r[:take])
+    o, a, r = np.concatenate(outs), np.concatenate(alive), np.concatenate(rets)
+    wins = int((o == WIN).sum())
+    lo, hi = wilson_interval(wins, episodes)
+    return {"map": map_name, "policy": "groups", "k": k, "stance": stance, "episodes": episodes, "seed": seed,
+            "win_rate": wins / episodes, "loss_rate": float((o == LOSS).mean()),
+            "timeout_rate": float((o == TIMEOUT).mean()), "mean_allies_alive": float(a.mean()),
+            "mean_return": float(r.mean()), "win_rate_ci95": [lo, hi], "wall_s": time.perf_counter() - t0}
+
+
 def load_run(run_dir: str, which: str = "latest"):
     """(config, trainer, train state with a leading seed axis) of a run directory's checkpoint
     (`latest` or `best`)."""
@@ -105,7 +165,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default="latest", choices=["latest", "best"], help="for a run directory")
     ap.add_argument("--with-scripted", action="store_true",
                     help="for a run directory: also evaluate blob and reference on its map, for comparison")
-    ap.add_argument("--policy", default="blob", help=f"scripted army ({', '.join(POLICIES)})")
+    ap.add_argument("--policy", default="blob",
+                    help=f"scripted army ({', '.join(POLICIES)}), or 'groups': a group-level policy through the env")
+    ap.add_argument("--k", type=int, default=3, help="groups, for --policy groups")
+    ap.add_argument("--stance", default="move",
+                    help="how group members follow, for --policy groups (move | attack_move)")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frame-skip", type=int, default=8)
@@ -133,10 +197,22 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.map not in MAPS:
         ap.error(f"map {args.map!r} is unknown and not a run directory; known maps: {', '.join(sorted(MAPS))}")
-    if args.policy not in POLICIES:
-        ap.error(f"--policy {args.policy!r} is unknown; allowed: {', '.join(POLICIES)}")
+    if args.policy not in POLICIES + ("groups",):
+        ap.error(f"--policy {args.policy!r} is unknown; allowed: {', '.join(POLICIES + ('groups',))}")
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.policy == "groups":
+        from marl_cluster.config import EnvConfig, SimConfig
+
+        try:
+            EnvConfig(sim=SimConfig(map=args.map, n_battles=1), k=args.k, stance=args.stance, resolution=8)
+            out = evaluate_groups(args.map, args.episodes, args.k, args.stance, args.seed)
+        except ValueError as e:
+            ap.error(str(e))
+        print(json.dumps(out) if args.json else
+              f"{args.map} groups k={args.k} {args.stance}: win {out['win_rate']:.3f} loss {out['loss_rate']:.3f} "
+              f"time-out {out['timeout_rate']:.3f} allies alive {out['mean_allies_alive']:.1f} ({out['wall_s']:.1f}s)")
+        return 0
     if args.frame_skip < 1:
         ap.error(f"--frame-skip must be >= 1, got {args.frame_skip}")
     out = evaluate_scripted(args.map, args.policy, args.episodes, args.seed, args.frame_skip)

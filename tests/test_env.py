@@ -151,3 +151,14 @@ def test_brax_training_wrappers_drive_the_env():
     assert dones >= n  # every battle ended (win, loss, time-out or the 40-step cap) and reset
     assert state.obs["local"].shape == (n, 3, 8, 8, 1)
     assert set(state.metrics) >= {"win", "loss", "timeout"}
+
+
+def test_a_hand_written_group_policy_wins_hill_through_the_env():
+    """The env's group interface can express hill's winning strategy: three K-means groups, two
+    sent round the ridge's ends, members attack-moving, win (control.group_scripted)."""
+    from experiments.evaluate import evaluate_groups
+
+    out = evaluate_groups("hill", 16, k=3, stance="attack_move", seed=1)
+    assert out["win_rate"] >= 0.8, out
+    with pytest.raises(ValueError, match="no group-level policy"):
+        evaluate_groups("flat", 4, k=3, stance="move")
