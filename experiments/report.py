@@ -41,8 +41,39 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} cores{mem}, {platform.system()} {platform.release()}, no GPU"
 
 
-def command(ident: dict, out: str) -> str:
-    """The command line that re-runs a sweep, rebuilt from its sweep.json."""
+# env fields whose defaults have changed or may change; a sweep run under another value gets a
+# --set in its re-run command, so the command still reproduces it
+PINNED_ENV_FIELDS = ("stance", "approach_shaping", "action_scale", "kmeans_iters", "terrain_channel",
+                     "win_bonus", "loss_penalty", "timeout_penalty", "spawn_spread")
+
+
+def pinned_defaults(sweep_dir: str, ident: dict) -> list[str]:
+    """`env.FIELD=VALUE` for every pinned env field in which the sweep's runs differ from today's
+    default and that the sweep did not --set itself."""
+    import dataclasses
+
+    from marl_cluster.config import EnvConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(EnvConfig)}
+    for c in ident["configurations"]:
+        path = os.path.join(sweep_dir, c["name"], "config.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                env = json.load(f)["env"]
+            break
+    else:
+        return []
+    given = {item.split("=", 1)[0] for item in ident.get("set", [])}
+    out = []
+    for name in PINNED_ENV_FIELDS:
+        if name in env and name in defaults and env[name] != defaults[name] and f"env.{name}" not in given:
+            out.append(f"env.{name}={env[name]}")
+    return out
+
+
+def command(ident: dict, out: str, sweep_dir: str | None = None) -> str:
+    """The command line that re-runs a sweep, rebuilt from its sweep.json (and, given the sweep
+    directory, its runs' configs: see `pinned_defaults`)."""
     ks = [c["k"] for c in ident["configurations"] if c["decomposition"] == "kmeans"]
     parts = ["python -m experiments.sweep", ident["map"]]
     if ks:
@@ -59,7 +90,7 @@ def command(ident: dict, out: str) -> str:
             parts += [flag, str(ident[key])]
     if ident["preset"] != "fast":
         parts += ["--preset", ident["preset"]]
-    for item in ident.get("set", []):
+    for item in list(ident.get("set", [])) + (pinned_defaults(sweep_dir, ident) if sweep_dir else []):
         parts += ["--set", item]
     parts += ["--out", out]
     return " ".join(parts)
@@ -136,7 +167,7 @@ def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
     lines = [
         f"### {title}",
         "",
-        f"`{command(ident, os.path.join('sweeps', name))}`",
+        f"`{command(ident, os.path.join('sweeps', name), sweep_dir)}`",
         "",
         f"{finished} of {asked} configurations finished; together they trained for {wall / 60:.1f} min "
         f"(sum of the configurations' wall-clock, evaluation included).",

@@ -107,7 +107,11 @@ class EnvConfig:
     resolution: int = 32  # square observation images, R x R (the paper: 84)
     action_scale: float = 8.0  # the paper's "constant coefficient" c, in cells
     terrain_channel: bool = False  # add impassable terrain as a third global channel
-    stance: str = "move"  # how members follow the group target (see sim.types)
+    # how members follow the group target (see sim.types). attack_move: stop to fight what is in
+    # range, chase what comes within 9 cells. With "move" a group sent at the enemy walks into it
+    # between shots: hill's reference strategy as a group policy then loses 95 % of its episodes
+    # instead of winning 98 % (README, "Training"), and PPO on hill only learns to avoid the fight.
+    stance: str = "attack_move"
     win_bonus: float = 1.0
     loss_penalty: float = 1.0
     timeout_penalty: float = 0.5
