@@ -1,8 +1,13 @@
 #!/bin/sh
 # The reproduction runs behind docs/results.md, in priority order, from the repository root.
-# Then: python -m experiments.report $OUT/hill $OUT/flat $OUT/defense --out docs
+# They ran with the group stance `move`, the default until the stance change (README, "Training"),
+# hence the --set below.
 OUT=${OUT:-sweeps}
-COMMON="--seeds 3 --battles 64 --eval-episodes 200 --scripted-episodes 1000 --updates-per-chunk 3"
+COMMON="--seeds 3 --battles 64 --eval-episodes 200 --scripted-episodes 1000 --updates-per-chunk 3 --set env.stance=move"
 python -m experiments.sweep hill --k 4 --independent --grid $COMMON --total-steps 4e4 --out $OUT/hill > $OUT/hill.log 2>&1
 python -m experiments.sweep flat --k 4 --independent --grid $COMMON --total-steps 4e4 --out $OUT/flat > $OUT/flat.log 2>&1
 python -m experiments.sweep defense --k 2 4 --independent --grid $COMMON --total-steps 8e4 --out $OUT/defense > $OUT/defense.log 2>&1
+python -m experiments.sweep defense --k 1 2 3 4 6 8 $COMMON --total-steps 8e4 --out $OUT/defense_k > $OUT/defense_k.log 2>&1
+# the behaviour on defense (the paper's claim 4)
+python -m experiments.lanes $OUT/defense/kmeans_k2 $OUT/defense/kmeans_k4 $OUT/defense/grid_k4 --episodes 300 --out $OUT/defense_lanes
+python -m experiments.report $OUT/hill $OUT/flat $OUT/defense $OUT/defense_k --lanes $OUT/defense_lanes --out docs
