@@ -189,7 +189,7 @@ def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
 LANE_COLUMNS = (
     ("win_rate", "win rate"),
     ("allocation_corr", "corr(ally split, enemy split)"),
-    ("allocation_error", "mean |ally split - enemy split|"),
+    ("allocation_error", "mean abs(ally split − enemy split)"),
     ("in_centre_at_contact", "at the point at contact"),
     ("reserve_share", "out of reach after contact"),
     ("reserve_to_weaker", "free allies joining the weaker side"),
