@@ -167,7 +167,8 @@ class TrainConfig:
     env: EnvConfig = EnvConfig()
     preset: str = "fast"
     n_steps: int = 16  # decisions per battle per rollout
-    total_steps: int = 2_000_000  # environment decisions (battles x decisions) to train for
+    # environment decisions (battles x decisions) to train for; at ~2,000 decisions/s on 2 cores, 25 min
+    total_steps: int = 3_000_000
     n_epochs: int = 4
     n_minibatches: int = 4
     lr: float = 3e-4
