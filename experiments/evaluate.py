@@ -138,6 +138,9 @@ def load_run(run_dir: str, which: str = "latest"):
         cfg = train_config_from_dict(json.load(f))
     trainer = make_train(cfg)
     like = jax.eval_shape(jax.vmap(trainer.init), jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds))
+    # onto this process's first device, whatever device layout the run was saved from
+    one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    like = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=one), like)
     ckpt = RunCheckpoints(run_dir)
     try:
         step, state = ckpt.restore_latest(like) if which == "latest" else ckpt.restore_best(like)
@@ -146,12 +149,13 @@ def load_run(run_dir: str, which: str = "latest"):
     return cfg, trainer, state, step
 
 
-def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest") -> dict:
-    """Evaluate a run directory's checkpoint (`latest` or `best`) over `episodes` battles."""
+def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest", deterministic: bool = True) -> dict:
+    """Evaluate a run directory's checkpoint (`latest` or `best`) over `episodes` battles, acting
+    on the mode of the action distribution or (`deterministic=False`) sampling."""
     from experiments.run import evaluate_run
 
     cfg, trainer, state, step = load_run(run_dir, which)
-    out = evaluate_run(trainer, state, cfg, run_dir, episodes, gif=False)
+    out = evaluate_run(trainer, state, cfg, run_dir, episodes, gif=False, deterministic=deterministic)
     out.update({"run": run_dir, "checkpoint": which, "update": step, "policy": "trained"})
     return out
 
@@ -163,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__.splitlines()[0])
     ap.add_argument("map", help=f"map name ({', '.join(sorted(MAPS))}) or a run directory of experiments.run")
     ap.add_argument("--checkpoint", default="latest", choices=["latest", "best"], help="for a run directory")
+    ap.add_argument("--sample", action="store_true",
+                    help="for a run directory: sample actions as in training instead of taking the mode")
     ap.add_argument("--with-scripted", action="store_true",
                     help="for a run directory: also evaluate blob and reference on its map, for comparison")
     ap.add_argument("--policy", default="blob",
@@ -183,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.episodes < 1:
             ap.error(f"--episodes must be >= 1, got {args.episodes}")
         try:
-            res = [evaluate_saved_run(args.map, args.episodes, args.checkpoint)]
+            res = [evaluate_saved_run(args.map, args.episodes, args.checkpoint, not args.sample)]
         except (FileNotFoundError, RuntimeError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2

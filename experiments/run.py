@@ -245,6 +245,27 @@ def train(cfg, out: str, args, devices) -> int:
         metrics.plot_curves({cfg.env.decomposition: rows}, os.path.join(out, "curves.png"),
                             title=f"{cfg.env.sim.map} ({cfg.env.decomposition}): mean over seeds, min-max shaded")
     summary = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=not args.no_gif)
+    summary["update"] = int(np.max(state.update))
+    keys = ("win_rate", "win_rate_ci95", "loss_rate", "timeout_rate", "mean_return")
+    # the mode of a briefly trained policy can behave very differently from its samples (hill:
+    # 0.07 against 0.46), so the sampled policy is evaluated too
+    sampled = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=False, deterministic=False)
+    summary["sampled"] = {k: sampled[k] for k in keys}
+    if jax.process_count() == 1:  # a restore outside the other processes would wait for them
+        # PPO can lose a strategy it had found: evaluate the best checkpoint (by training win rate) too
+        from marl_cluster.checkpoint import RunCheckpoints
+
+        reader = RunCheckpoints(out)
+        try:
+            best_step = reader.best.latest_step()
+            if best_step is not None and best_step != summary["update"]:
+                _, best_state = reader.restore_best(state)
+                summary["best"] = {"update": int(best_step)}
+                for mode, det in (("mode", True), ("sampled", False)):
+                    b = evaluate_run(trainer, best_state, cfg, out, args.eval_episodes, gif=False, deterministic=det)
+                    summary["best"][mode] = {k: b[k] for k in keys}
+        finally:
+            reader.close()
     summary["stopped"] = status
     summary["train_wall_s"] = time.perf_counter() - t0
     with open(os.path.join(out, "eval.json"), "w") as f:
@@ -253,8 +274,9 @@ def train(cfg, out: str, args, devices) -> int:
     return 1 if status == "nan" else 0
 
 
-def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True) -> dict:
-    """Evaluate seed 0's policy over `episodes` battles; optionally render one to eval.gif."""
+def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True, deterministic: bool = True) -> dict:
+    """Evaluate seed 0's policy over `episodes` battles, acting on the mode of its action
+    distribution (`deterministic`) or sampling as in training; optionally render one to eval.gif."""
     import jax
     import numpy as np
 
@@ -268,7 +290,7 @@ def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True)
     if not variables["batch_stats"]:
         variables = {"params": variables["params"]}
     batch = min(episodes, 500)
-    play = make_evaluate(trainer, batch)
+    play = make_evaluate(trainer, batch, deterministic)
     res = {"win": [], "loss": [], "timeout": [], "return": [], "allies_alive": []}
     key = jax.random.PRNGKey(10_000 + cfg.seed)
     done = 0
@@ -284,7 +306,8 @@ def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True)
     lo, hi = wilson_interval(wins, episodes)
     summary = {
         "map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": cfg.env.n_groups,
-        "episodes": episodes, "win_rate": wins / episodes, "win_rate_ci95": [lo, hi],
+        "episodes": episodes, "actions": "mode" if deterministic else "sampled",
+        "win_rate": wins / episodes, "win_rate_ci95": [lo, hi],
         "loss_rate": float(res["loss"].mean()), "timeout_rate": float(res["timeout"].mean()),
         "mean_return": float(res["return"].mean()), "mean_allies_alive": float(res["allies_alive"].mean()),
     }

@@ -53,6 +53,9 @@ def test_cli_writes_every_artefact(full_run):
     assert [int(r["update"]) for r in rows] == [2, 4]
     ev = json.load(open(os.path.join(full_run, "eval.json")))
     assert ev["episodes"] == 6 and 0.0 <= ev["win_rate"] <= 1.0 and len(ev["win_rate_ci95"]) == 2
+    assert ev["actions"] == "mode" and ev["update"] == 4 and 0.0 <= ev["sampled"]["win_rate"] <= 1.0
+    if "best" in ev:  # only when the best chunk was not the last
+        assert ev["best"]["update"] == 2 and set(ev["best"]) == {"update", "mode", "sampled"}
 
 
 def test_resume_reaches_the_same_parameters(full_run, tmp_path):
