@@ -104,6 +104,9 @@ class EnvConfig:
     decomposition: str = "kmeans"
     k: int = 4
     kmeans_iters: int = 10
+    # k-means++ seedings of a cold start (each episode's first clustering), best inertia kept;
+    # warm starts track the groups from there. 1 is cheapest: the spawn block is regular.
+    kmeans_inits: int = 1
     resolution: int = 32  # square observation images, R x R (the paper: 84)
     action_scale: float = 8.0  # the paper's "constant coefficient" c, in cells
     terrain_channel: bool = False  # add impassable terrain as a third global channel
@@ -133,6 +136,7 @@ class EnvConfig:
         if self.decomposition != "independent":
             check_int(c, "k", self.k, 1, n_allies)
         check_int(c, "kmeans_iters", self.kmeans_iters, 1)
+        check_int(c, "kmeans_inits", self.kmeans_inits, 1)
         check_int(c, "resolution", self.resolution, 8, 512)
         check_float(c, "action_scale", self.action_scale, 0.0, lo_open=True)
         check_choice(c, "stance", self.stance, STANCE_NAMES)

@@ -73,7 +73,8 @@ class ClusterEnv:
         self.scenario = config.sim.scenario
         self.n_groups = config.n_groups
         size = tuple(float(v) for v in self.scenario.params.size)
-        self._decompose = decompose.make_decompose(config.decomposition, config.k, config.kmeans_iters, size)
+        self._decompose = decompose.make_decompose(config.decomposition, config.k, config.kmeans_iters, size,
+                                                   config.kmeans_inits)
         self._stance = STANCE[config.stance]
 
     # ------------------------------------------------------------------ params and spaces

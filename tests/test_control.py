@@ -87,6 +87,7 @@ def test_actions_move_groups_where_they_should():
         ({"k": 0}, "k"),
         ({"k": 46}, "k"),
         ({"kmeans_iters": 0}, "kmeans_iters"),
+        ({"kmeans_inits": 0}, "kmeans_inits"),
         ({"resolution": 7}, "resolution"),
         ({"action_scale": 0.0}, "action_scale"),
         ({"action_scale": -2.0}, "action_scale"),

@@ -162,3 +162,10 @@ def test_a_hand_written_group_policy_wins_hill_through_the_env():
     assert out["win_rate"] >= 0.8, out
     with pytest.raises(ValueError, match="no group-level policy"):
         evaluate_groups("flat", 4, k=3, stance="move")
+
+
+def test_cold_start_with_several_seedings():
+    e = ClusterEnv(EnvConfig(sim=SimConfig(map="hill", n_battles=2), k=4, resolution=16, kmeans_inits=3))
+    _, s = jax.jit(e.reset)(jax.random.PRNGKey(0), e.default_params())
+    labels = np.asarray(s.groups.labels)
+    assert labels.min() == 0 and labels.max() == 3 and bool(np.asarray(s.groups.alive).all())

@@ -16,6 +16,7 @@ ITERS = 15
 KM = jax.jit(kmeans, static_argnames=("k", "iters"))
 # Many seeds on one point set, for the quality test.
 KM_SEEDS = jax.jit(jax.vmap(kmeans, in_axes=(0, None, None, None, None)), static_argnums=(3, 4))
+KM_N10 = jax.jit(lambda key, x, m, k, iters: kmeans(key, x, m, k, iters, n_init=10), static_argnums=(3, 4))
 # A batch of battles, cold and warm.
 KM_BATCH = jax.jit(jax.vmap(kmeans, in_axes=(0, 0, 0, None, None)), static_argnums=(3, 4))
 KM_BATCH_WARM = jax.jit(jax.vmap(kmeans, in_axes=(0, 0, 0, None, None, 0)), static_argnums=(3, 4))
@@ -113,6 +114,19 @@ def test_quality_against_best_of_10_kmeans(name):
         ratio = np.asarray(KM_SEEDS(keys, x, ALL, k, ITERS).inertia) / ref
         assert np.median(ratio) <= (1.05 if k <= 4 else 1.20), (k, ratio)
         assert ratio.min() <= 1.02, (k, ratio)
+
+
+@pytest.mark.parametrize("name", list(SETS))
+def test_one_call_with_n_init_is_within_2_percent_of_best_of_10(name):
+    """kmeans(..., n_init=10) is a best-of-10 K-means in one call: within 2 % of the NumPy
+    best-of-10 for k = 2, 4, 8."""
+    rng = np.random.default_rng(7)
+    x = SETS[name](rng)
+    for k in (2, 4, 8):
+        ref = best_of_10_np(x, k, rng)
+        got = KM_N10(jax.random.PRNGKey(0), x, ALL, k, ITERS)
+        assert float(got.inertia) <= 1.02 * ref, (k, float(got.inertia) / ref)
+        assert bool(got.alive.all()) and int(got.labels.min()) == 0
 
 
 def test_masked_points_take_no_part():

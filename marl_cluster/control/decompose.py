@@ -66,17 +66,19 @@ def grid(pos: jnp.ndarray, alive: jnp.ndarray, k: int, size: jnp.ndarray, shape:
     return Groups(labels=labels, centers=centers, alive=has)
 
 
-def kmeans(key, pos, alive, k: int, iters: int, prev: Groups | None) -> Groups:
+def kmeans(key, pos, alive, k: int, iters: int, prev: Groups | None, n_init: int = 1) -> Groups:
     """K-means groups; warm-started from the previous decision's centres so that group i stays
-    the same troop, or cold-started (k-means++, groups ordered by angle) when `prev` is None."""
-    c = km.kmeans(key, pos, alive, k, iters, None if prev is None else prev.centers)
+    the same troop, or cold-started (best of `n_init` k-means++ seedings, groups ordered by angle)
+    when `prev` is None."""
+    c = km.kmeans(key, pos, alive, k, iters, None if prev is None else prev.centers, n_init)
     return Groups(labels=c.labels, centers=c.centers, alive=c.alive)
 
 
-def make_decompose(name: str, k: int, iters: int, size: tuple[float, float]):
-    """A function `(key, pos [A,2], alive [A], prev: Groups | None) -> Groups` for `name`."""
+def make_decompose(name: str, k: int, iters: int, size: tuple[float, float], n_init: int = 1):
+    """A function `(key, pos [A,2], alive [A], prev: Groups | None) -> Groups` for `name`
+    (`n_init`: k-means++ seedings of a cold start, kmeans only)."""
     if name == "kmeans":
-        return lambda key, pos, alive, prev: kmeans(key, pos, alive, k, iters, prev)
+        return lambda key, pos, alive, prev: kmeans(key, pos, alive, k, iters, prev, n_init)
     if name == "independent":
         return lambda key, pos, alive, prev: independent(pos, alive)
     if name == "grid":

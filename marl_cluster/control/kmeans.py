@@ -207,7 +207,7 @@ def _assign(px, py, m, cx, cy):
                        cy=jnp.where(to, qy, cy), inertia=inertia)
 
 
-def kmeans(key, points, mask, k: int, iters: int, init_centers=None) -> Clusters:
+def kmeans(key, points, mask, k: int, iters: int, init_centers=None, n_init: int = 1) -> Clusters:
     """Cluster the alive points of one battle into k groups with `iters` Lloyd iterations.
 
     Args:
@@ -217,20 +217,25 @@ def kmeans(key, points, mask, k: int, iters: int, init_centers=None) -> Clusters
       k, iters: static Python ints >= 1.
       init_centers: optional [k, 2] warm start (e.g. the previous decision's centers); its order is
         kept. Non-finite rows are replaced by the alive centroid.
+      n_init: static int >= 1, cold starts only: run that many k-means++ seedings side by side
+        and keep the lowest inertia (what "best of n" standard K-means does).
     Returns:
       Clusters with labels [N], centers [k, 2], alive [k], inertia [].
     """
-    _check_static(k=k, iters=iters)
+    _check_static(k=k, iters=iters, n_init=n_init)
     _check_shapes(points, mask)
     px, py, m = _prepare(points, mask)
     gx, gy = _centroid(px, py, m)
     if init_centers is None:
-        c0 = kmeans_pp_init(key, points, mask, k)
+        if n_init == 1:  # `key` itself, so one seeding draws what it always drew
+            c0 = kmeans_pp_init(key, points, mask, k)[None]
+        else:
+            c0 = jax.vmap(lambda kk: kmeans_pp_init(kk, points, mask, k))(jax.random.split(key, n_init))
     else:
         c0 = jnp.asarray(init_centers, jnp.float32)
         if c0.shape != (k, 2):
             raise ValueError(f"init_centers must have shape [k, 2] = ({k}, 2), got {tuple(c0.shape)}")
-        c0 = jnp.where(jnp.isfinite(c0).all(axis=1, keepdims=True), c0, jnp.stack([gx, gy]))
+        c0 = jnp.where(jnp.isfinite(c0).all(axis=1, keepdims=True), c0, jnp.stack([gx, gy]))[None]
 
     def lloyd(_, c):
         a = _assign(px, py, m, *c)
@@ -238,8 +243,15 @@ def kmeans(key, points, mask, k: int, iters: int, init_centers=None) -> Clusters
         nz = jnp.maximum(a.counts, 1).astype(jnp.float32)
         return jnp.where(a.counts > 0, a.sx / nz, a.cx), jnp.where(a.counts > 0, a.sy / nz, a.cy)
 
-    cx, cy = jax.lax.fori_loop(0, iters, lloyd, (c0[:, 0], c0[:, 1]))
-    a = _assign(px, py, m, cx, cy)
+    def run(c):
+        cx, cy = jax.lax.fori_loop(0, iters, lloyd, (c[:, 0], c[:, 1]))
+        return _assign(px, py, m, cx, cy)
+
+    if c0.shape[0] == 1:
+        a = run(c0[0])
+    else:
+        runs = jax.vmap(run)(c0)
+        a = jax.tree_util.tree_map(lambda x: x[jnp.argmin(runs.inertia)], runs)
     alive = a.counts > 0
     cx, cy = jnp.where(alive, a.cx, gx), jnp.where(alive, a.cy, gy)
     labels = jnp.where(m, a.labels, -1)
