@@ -55,13 +55,31 @@ def default_out(cfg) -> str:
     return os.path.join("runs", f"{e.sim.map}_{e.decomposition}_k{k}_{cfg.preset}_seed{cfg.seed}")
 
 
+def differences(old, new, prefix: str = "") -> list[str]:
+    """'field: old -> new' for every leaf in which two nested dicts differ (dotted names)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for key in sorted(set(old) | set(new)):
+            name = f"{prefix}{key}"
+            if key not in old or key not in new:
+                out.append(f"{name}: {old.get(key, '(absent)')!r} -> {new.get(key, '(absent)')!r}")
+            else:
+                out += differences(old[key], new[key], name + ".")
+        return out
+    return [] if old == new else [f"{prefix[:-1] if prefix.endswith('.') else prefix}: {old!r} -> {new!r}"]
+
+
 def claim_dir(out: str, name: str, ident: dict, resume: bool, what: str) -> None:
     """Create `out` holding `ident` as `out/name`, refusing to mix two different {what}s in one
     directory, to restart one without --resume, or to resume one that is not there."""
     path = os.path.join(out, name)
     if os.path.exists(path):
-        if json_load(path) != ident:
-            raise ValueError(f"{out} holds a different {what} (its {name} differs); choose another --out")
+        held = json_load(path)
+        if held != ident:
+            diff = differences(held, ident)
+            shown = "; ".join(diff[:5]) + (f"; and {len(diff) - 5} more" if len(diff) > 5 else "")
+            raise ValueError(f"{out} holds a different {what} (its {name} differs: {shown}); "
+                             "pass the same settings again or choose another --out")
         if not resume:
             raise ValueError(f"{out} already holds this {what}; pass --resume to continue it or choose another --out")
     elif resume:

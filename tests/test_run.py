@@ -79,7 +79,8 @@ def test_refuses_to_mix_runs_and_bad_input(full_run, tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         run.main(TINY + ["--out", full_run, "--k", "3"])  # a different run
-    assert "different run" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "different run" in err and "env.k: 4 -> 3" in err
     with pytest.raises(SystemExit):
         run.main(TINY + ["--out", str(tmp_path / "none"), "--resume"])
     for bad, field in ((["--k", "99"], "k"), (["--preset", "huge"], "preset"), (["--set", "lr=-1"], "lr"),
