@@ -135,7 +135,9 @@ def test_smoke_training_learns_the_skirmish():
     from marl_cluster.agents.train import make_train
     from marl_cluster.config import default_train_config
 
-    cfg = default_train_config("skirmish", "smoke", n_battles=64, k=2)
+    # stance "move": with attack_move the members fight on their own and an untrained policy
+    # already wins 93 % here, leaving nothing for PPO to learn
+    cfg = default_train_config("skirmish", "smoke", n_battles=64, k=2, stance="move")
     cfg = dataclasses.replace(cfg, n_steps=16, total_steps=64 * 16 * 20, updates_per_chunk=5, n_minibatches=4,
                               lr=1e-3)
     tr = make_train(cfg)
