@@ -52,9 +52,12 @@ def pinned_defaults(sweep_dir: str, ident: dict) -> list[str]:
     default and that the sweep did not --set itself."""
     import dataclasses
 
-    from marl_cluster.config import EnvConfig
+    from marl_cluster.config import EnvConfig, default_train_config
 
-    defaults = {f.name: f.default for f in dataclasses.fields(EnvConfig)}
+    # what a run of this sweep would get today, and what a field absent from an old config.json
+    # was when it ran (the field did not exist yet: its dataclass default)
+    defaults = dataclasses.asdict(default_train_config(ident["map"], ident.get("preset", "fast")).env)
+    absent = {f.name: f.default for f in dataclasses.fields(EnvConfig)}
     for c in ident["configurations"]:
         path = os.path.join(sweep_dir, c["name"], "config.json")
         if os.path.exists(path):
@@ -66,8 +69,9 @@ def pinned_defaults(sweep_dir: str, ident: dict) -> list[str]:
     given = {item.split("=", 1)[0] for item in ident.get("set", [])}
     out = []
     for name in PINNED_ENV_FIELDS:
-        if name in env and name in defaults and env[name] != defaults[name] and f"env.{name}" not in given:
-            out.append(f"env.{name}={env[name]}")
+        value = env.get(name, absent.get(name))
+        if name in defaults and value != defaults[name] and f"env.{name}" not in given:
+            out.append(f"env.{name}={value}")
     return out
 
 

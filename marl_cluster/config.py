@@ -238,6 +238,11 @@ def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwa
     from marl_cluster.agents.networks import PRESETS
 
     check_choice("TrainConfig", "preset", preset, PRESETS)
+    from marl_cluster.sim.maps import MAPS
+
+    check_choice("SimConfig", "map", map_name, MAPS)
+    # the map's spawn curriculum for training, unless the caller sets one
+    env_kwargs.setdefault("spawn_spread", MAPS[map_name].train_spawn_spread)
     sim_kwargs = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in SimConfig.__dataclass_fields__}
     # 256 battles: at 2,200 decisions/s an update takes ~2 s, so PPO gets ~30 updates a minute
     sim_kwargs.setdefault("n_battles", TRAIN_BATTLES)

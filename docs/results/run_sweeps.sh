@@ -4,7 +4,7 @@
 # hence the --set below.
 OUT=${OUT:-sweeps}
 COMMON="--seeds 3 --battles 64 --eval-episodes 200 --scripted-episodes 1000 --updates-per-chunk 3 --set env.stance=move"
-python -m experiments.sweep hill --k 4 --independent --grid $COMMON --total-steps 4e4 --out $OUT/hill > $OUT/hill.log 2>&1
+python -m experiments.sweep hill --k 4 --independent --grid $COMMON --set env.spawn_spread=0 --total-steps 4e4 --out $OUT/hill > $OUT/hill.log 2>&1
 python -m experiments.sweep flat --k 4 --independent --grid $COMMON --total-steps 4e4 --out $OUT/flat > $OUT/flat.log 2>&1
 python -m experiments.sweep defense --k 2 4 --independent --grid $COMMON --total-steps 8e4 --out $OUT/defense > $OUT/defense.log 2>&1
 python -m experiments.sweep defense --k 1 2 3 4 6 8 $COMMON --total-steps 8e4 --out $OUT/defense_k > $OUT/defense_k.log 2>&1

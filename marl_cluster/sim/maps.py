@@ -60,6 +60,8 @@ class MapSpec:
     # (x0, y0, x1, y1): where a spawn curriculum (`reset(..., spread=p)`) may put the allied block's
     # centre instead of its usual place; None: the map has no such region
     spawn_region: tuple[float, float, float, float] | None = None
+    # the spawn curriculum's chance (EnvConfig.spawn_spread) that `default_train_config` uses here
+    train_spawn_spread: float = 0.0
     description: str = ""
 
 
@@ -96,6 +98,9 @@ HILL = MapSpec(
     time_limit_s=90.0,
     # anywhere on the allies' side of the ridge, including in front of either end of it
     spawn_region=(6.0, 9.0, 24.0, 39.0),
+    # with it PPO solves hill in ~800k decisions; from the usual spawn alone it mostly learns to
+    # stay out of the concave's reach (README, "Training")
+    train_spawn_spread=0.5,
     description="a ridge with one narrow passage; the enemy holds a concave round the passage exit",
 )
 
