@@ -8,9 +8,9 @@ import jax.numpy as jnp
 from marl_cluster.sim.types import LOSS, TIMEOUT, WIN
 
 
-def make_evaluate(trainer, n_episodes: int, deterministic: bool = True):
-    """A jitted `(variables, key) -> dict of [n_episodes] arrays` (outcome, return, allies alive)
-    that plays `n_episodes` battles side by side to their end under the trainer's policy."""
+def _play(trainer, n_episodes: int, deterministic: bool, record: bool):
+    """`(variables, key) -> (final EnvState, summed rewards [B], (pos, hp) per decision or None)`:
+    `n_episodes` battles from the usual spawn played to their end under the trainer's policy."""
     env = trainer.env
     params = env.evaluation_params()
     n_dec = -(-params.scenario.params.time_limit // env.config.sim.frame_skip)
@@ -27,16 +27,33 @@ def make_evaluate(trainer, n_episodes: int, deterministic: bool = True):
             obs, state, reward, _, _ = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))(
                 jax.random.split(k_env, n_episodes), state, actions, params
             )
-            return (obs, state, ret + jnp.where(running, reward, 0.0), key), None
+            b = state.battle
+            return (obs, state, ret + jnp.where(running, reward, 0.0), key), (
+                (b.pos, b.health + b.shield) if record else None)
 
-        (obs, state, ret, _), _ = jax.lax.scan(step, (obs, state, jnp.zeros(n_episodes), key), None, length=n_dec)
+        (_, final, ret, _), seen = jax.lax.scan(step, (obs, state, jnp.zeros(n_episodes), key), None, length=n_dec)
+        if record:
+            b0 = state.battle
+            seen = (jnp.concatenate([b0.pos[None], seen[0]]), jnp.concatenate([(b0.health + b0.shield)[None], seen[1]]))
+        return final, ret, seen
+
+    return run
+
+
+def make_evaluate(trainer, n_episodes: int, deterministic: bool = True):
+    """A jitted `(variables, key) -> dict of [n_episodes] arrays` (outcome, return, allies alive)
+    that plays `n_episodes` battles side by side to their end under the trainer's policy."""
+    play = _play(trainer, n_episodes, deterministic, record=False)
+
+    def run(variables, key):
+        state, ret, _ = play(variables, key)
         out = state.battle.outcome
         return {
             "win": out == WIN,
             "loss": out == LOSS,
             "timeout": out == TIMEOUT,
             "return": ret,
-            "allies_alive": state.battle.alive[:, : env.scenario.n_allies].sum(1),
+            "allies_alive": state.battle.alive[:, : trainer.env.scenario.n_allies].sum(1),
         }
 
     return jax.jit(run)
@@ -48,31 +65,11 @@ def make_trajectories(trainer, n_episodes: int, deterministic: bool = False):
     from the map's usual spawn."""
     from marl_cluster.sim.rollout import Trajectory
 
-    env = trainer.env
-    params = env.evaluation_params()
-    n_dec = -(-params.scenario.params.time_limit // env.config.sim.frame_skip)
+    play = _play(trainer, n_episodes, deterministic, record=True)
 
     def run(variables, key):
-        k_reset, key = jax.random.split(key)
-        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n_episodes), params)
-
-        def step(carry, _):
-            obs, state, key = carry
-            key, k_act, k_env = jax.random.split(key, 3)
-            actions = trainer.policy(variables, obs, k_act, deterministic)
-            obs, state, _, _, _ = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))(
-                jax.random.split(k_env, n_episodes), state, actions, params
-            )
-            b = state.battle
-            return (obs, state, key), (b.pos, b.health + b.shield)
-
-        b0 = state.battle
-        (_, state, _), (pos, hp) = jax.lax.scan(step, (obs, state, key), None, length=n_dec)
-        return Trajectory(
-            pos=jnp.concatenate([b0.pos[None], pos]),
-            hp=jnp.concatenate([(b0.health + b0.shield)[None], hp]),
-            outcome=state.battle.outcome,
-        )
+        state, _, (pos, hp) = play(variables, key)
+        return Trajectory(pos=pos, hp=hp, outcome=state.battle.outcome)
 
     return jax.jit(run)
 
