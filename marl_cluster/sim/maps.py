@@ -157,8 +157,7 @@ class Spawn:
     split: jnp.ndarray  # [2] (lo, hi) fraction of the enemies that squad 0 gets, if has_split
     army_jitter: float
     unit_jitter: float
-    ally_center: jnp.ndarray  # [2] centre of ally_slots
-    region: jnp.ndarray  # [4] (x0, y0, x1, y1) spawn-curriculum region for that centre (NaN: none)
+    region: jnp.ndarray  # [4] (x0, y0, x1, y1) spawn-curriculum region for the centre of ally_slots (NaN: none)
     has_split: bool = struct.field(pytree_node=False, default=False)
 
 
@@ -260,7 +259,6 @@ def make_scenario(
         split=jnp.asarray(split),
         army_jitter=spec.army_jitter,
         unit_jitter=spec.unit_jitter,
-        ally_center=jnp.asarray(ally_slots.mean(0)),
         region=jnp.asarray(spec.spawn_region if spec.spawn_region else (np.nan,) * 4, jnp.float32),
         has_split=spec.split is not None,
     )
@@ -314,7 +312,7 @@ def reset(key: jax.Array, scenario: Scenario, spread=0.0) -> BattleState:
     k_use, k_where = jax.random.split(jax.random.fold_in(key, 1))
     use = (jax.random.uniform(k_use) < spread) & ~jnp.isnan(sp.region[0])
     where = sp.region[:2] + jax.random.uniform(k_where, (2,)) * (sp.region[2:] - sp.region[:2])
-    shift = shift.at[0].add(jnp.where(use, where - sp.ally_center, 0.0))
+    shift = shift.at[0].add(jnp.where(use, where - sp.ally_slots.mean(0), 0.0))
     wiggle = jax.random.uniform(k_unit, (na + ne, 2), minval=-sp.unit_jitter, maxval=sp.unit_jitter)
 
     # squad membership: enemy i belongs to the first squad whose cumulative count exceeds i
