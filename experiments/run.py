@@ -292,6 +292,9 @@ def train(cfg, out: str, args, devices) -> int:
     return 1 if status == "nan" else 0
 
 
+_EVALUATORS: dict = {}  # (trainer id, batch, deterministic) -> jitted player: one compile per mode
+
+
 def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True, deterministic: bool = True) -> dict:
     """Evaluate seed 0's policy over `episodes` battles, acting on the mode of its action
     distribution (`deterministic`) or sampling as in training; optionally render one to eval.gif."""
@@ -308,7 +311,10 @@ def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True,
     if not variables["batch_stats"]:
         variables = {"params": variables["params"]}
     batch = min(episodes, 500)
-    play = make_evaluate(trainer, batch, deterministic)
+    ident = (id(trainer), batch, deterministic)
+    if ident not in _EVALUATORS or _EVALUATORS[ident][0] is not trainer:
+        _EVALUATORS[ident] = (trainer, make_evaluate(trainer, batch, deterministic))
+    play = _EVALUATORS[ident][1]
     res = {"win": [], "loss": [], "timeout": [], "return": [], "allies_alive": []}
     key = jax.random.PRNGKey(10_000 + cfg.seed)
     done = 0
