@@ -214,7 +214,16 @@ def train(cfg, out: str, args, devices) -> int:
     per_chunk = cfg.updates_per_chunk
     n_chunks = cfg.n_chunks
     done_chunks = start_update // per_chunk
+    # judge "best" and "solved" on each seed's latest >= 100 episodes, not on one sparse chunk; a
+    # resumed run replays its metrics so that both carry on exactly where they stopped
+    window = metrics.WinWindow(cfg.n_seeds)
     best = -1.0
+    if args.resume and os.path.exists(os.path.join(out, "metrics.csv")):
+        past = [r for r in metrics.read_csv(os.path.join(out, "metrics.csv")) if r["update"] <= start_update]
+        for u in sorted({r["update"] for r in past}):
+            window.add([r for r in past if r["update"] == u])
+            if np.isfinite(window.mean()):
+                best = max(best, window.mean())
     bar = tqdm(total=n_chunks * per_chunk * cfg.steps_per_update, initial=done_chunks * per_chunk *
                cfg.steps_per_update, unit="step", unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map,
                disable=not primary)
@@ -241,8 +250,9 @@ def train(cfg, out: str, args, devices) -> int:
         if primary:
             csv.write(rows)
             tb.write(rows)
-        win = np.array([r["win_rate"] for r in rows])
-        mean_win = float(np.nanmean(win)) if np.isfinite(win).any() else float("nan")
+        window.add(rows)
+        win = window.rates()
+        mean_win = window.mean()
         # the first checkpoint is also the first "best", until a chunk measures a win rate
         is_best = (np.isfinite(mean_win) and mean_win > best) or ckpt.best.latest_step() is None
         best = max(best, mean_win) if np.isfinite(mean_win) else best

@@ -43,6 +43,45 @@ def chunk_rows(metrics, update: int, env_steps: int, wall_s: float, steps_per_s:
     return rows
 
 
+class WinWindow:
+    """Each seed's win rate over its most recent episodes, pooled across chunks.
+
+    A chunk of a small run can end one or two episodes per seed (64 battles whose episodes all time
+    out together), so a single chunk's win rate can read 1.00 off one lucky episode. The window
+    keeps the fewest latest chunks that together hold at least `min_episodes` episodes per seed
+    (the paper's window: 100), and judges on those. A run with hundreds of battles per chunk is
+    judged on its last chunk alone, as before.
+    """
+
+    def __init__(self, n_seeds: int, min_episodes: int = 100):
+        self.min_episodes = min_episodes
+        self.chunks: list[list[tuple[float, float]]] = [[] for _ in range(n_seeds)]  # (wins, episodes)
+
+    def add(self, rows: list[dict]) -> None:
+        """One chunk's `chunk_rows` (one row per seed)."""
+        for r in rows:
+            eps = float(r["episodes"])
+            if eps <= 0:
+                continue
+            kept = self.chunks[int(r["seed"])]
+            kept.append((float(r["win_rate"]) * eps, eps))
+            while len(kept) > 1 and sum(e for _, e in kept[1:]) >= self.min_episodes:
+                kept.pop(0)
+
+    def rates(self) -> np.ndarray:
+        """[S] win rate per seed over its window (nan for a seed with no finished episode yet)."""
+        out = []
+        for kept in self.chunks:
+            eps = sum(e for _, e in kept)
+            out.append(sum(w for w, _ in kept) / eps if eps else float("nan"))
+        return np.array(out)
+
+    def mean(self) -> float:
+        """The seeds' mean windowed win rate; nan until every seed has finished an episode."""
+        r = self.rates()
+        return float(r.mean()) if np.isfinite(r).all() else float("nan")
+
+
 class MetricsCSV:
     """`metrics.csv` in a run directory. On resume, rows past the checkpoint's update are dropped
     so that no row is duplicated or lost."""

@@ -66,6 +66,15 @@ def test_resume_reaches_the_same_parameters(full_run, tmp_path):
     assert [int(r["update"]) for r in rows_of(os.path.join(out, "metrics.csv"))] == [2]
     assert run.main(TINY + ["--out", out, "--resume", "--no-gif"]) == 0
     assert rows_of(os.path.join(out, "metrics.csv")) == rows_of(os.path.join(full_run, "metrics.csv"))
+    from marl_cluster.checkpoint import RunCheckpoints
+
+    # the best checkpoint too: a resumed run replays its metrics instead of forgetting the best so far
+    bests = []
+    for d in (full_run, out):
+        ck = RunCheckpoints(d)
+        bests.append(ck.best.latest_step())
+        ck.close()
+    assert bests[0] == bests[1]
     s1, a = latest_params(full_run)
     s2, b = latest_params(out)
     assert s1 == s2 == 4
