@@ -101,20 +101,26 @@ def command(ident: dict, out: str, sweep_dir: str | None = None) -> str:
 
 
 def return_table(curves_csv: str) -> str:
-    """Per configuration, the mean return over seeds at its first and last chunk with finished
-    episodes, and the first step at which that mean reached the independent configuration's final
-    mean return (the paper's "converges in fewer episodes", read on the return curve)."""
+    """Per configuration, the mean return over seeds (each seed's over its last 100 episodes) at
+    its first and last chunk with finished episodes, and the first step at which that mean reached
+    the independent configuration's final mean return (the paper's "converges in fewer episodes",
+    read on the return curve)."""
     import math
     from collections import defaultdict
 
+    from marl_cluster.metrics import over_last_episodes
+
     with open(curves_csv, newline="") as f:
-        rows = list(csv.DictReader(f))
+        raw = list(csv.DictReader(f))
+    order = list(dict.fromkeys(r["config"] for r in raw))
+    rows = []
+    for c in order:
+        mine = [{k: (v if k in ("config", "decomposition") else float(v)) for k, v in r.items()}
+                for r in raw if r["config"] == c]
+        rows += over_last_episodes(mine)
     by = defaultdict(lambda: defaultdict(list))
-    order = []
     for r in rows:
-        v = float(r["mean_return"])
-        if r["config"] not in order:
-            order.append(r["config"])
+        v = r["mean_return"]
         if math.isfinite(v):
             by[r["config"]][int(float(r["env_steps"]))].append(v)
     curves = {c: sorted((s, sum(v) / len(v)) for s, v in by[c].items()) for c in order if by[c]}
@@ -130,7 +136,8 @@ def return_table(curves_csv: str) -> str:
             hit = next((s for s, v in pts if v >= target), None)
             line += f" {hit:,} |" if hit is not None else " not reached |"
         lines.append(line)
-    note = "Mean episode return over seeds (the task's return, without the shaping term)."
+    note = ("Mean episode return over seeds, each seed's over its last 100 episodes (the task's return, "
+            "without the shaping term).")
     if target is not None:
         note += f" Independent's final mean return is {target:.2f}."
     return note + "\n\n" + "\n".join(lines)

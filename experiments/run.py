@@ -270,8 +270,10 @@ def train(cfg, out: str, args, devices) -> int:
     tb.close()
     rows = metrics.read_csv(os.path.join(out, "metrics.csv"))
     if rows:
-        metrics.plot_curves({cfg.env.decomposition: rows}, os.path.join(out, "curves.png"),
-                            title=f"{cfg.env.sim.map} ({cfg.env.decomposition}): mean over seeds, min-max shaded")
+        metrics.plot_curves({cfg.env.decomposition: metrics.over_last_episodes(rows)},
+                            os.path.join(out, "curves.png"),
+                            title=f"{cfg.env.sim.map} ({cfg.env.decomposition}): last 100 episodes, mean over "
+                                  "seeds, min-max shaded")
     summary = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=not args.no_gif)
     summary["update"] = int(np.max(state.update))
     keys = ("win_rate", "win_rate_ci95", "loss_rate", "timeout_rate", "mean_return")

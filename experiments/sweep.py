@@ -12,7 +12,8 @@ directory with all of `experiments.run`'s artefacts and a `train.log`. The sweep
   * curves.csv       every configuration's metric rows (one per chunk and seed)
   * summary.csv      per configuration: final win rate over seeds, steps and wall-clock to 80 %,
                      total wall-clock, peak RSS (also printed as summary.md)
-  * curves.png       the paper's Figure 3 (metrics.plot_curves): return and win rate against steps
+  * curves.png       the paper's Figure 3 (metrics.plot_curves): return and win rate over the last
+                     100 episodes against steps
   * vs_k.png         final win rate, steps to 80 % and wall-clock against k
 """
 
@@ -117,9 +118,13 @@ def scripted_references(map_name: str, episodes: int) -> dict:
 
 
 def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | None) -> dict:
-    """One summary row from a configuration's metric rows (all seeds)."""
+    """One summary row from a configuration's metric rows (all seeds). Win rates and returns are
+    each seed's over its latest >= 100 episodes at each chunk (`metrics.over_last_episodes`)."""
     import numpy as np
 
+    from marl_cluster.metrics import over_last_episodes
+
+    rows = over_last_episodes(rows)
     seeds = sorted({int(r["seed"]) for r in rows})
     finals, reach_steps, reach_wall = [], [], []
     for s in seeds:
@@ -183,7 +188,7 @@ def write_outputs(out: str, configs: list[dict], scripted: dict | None, map_name
                 eval_info = json.load(f)
         for r in rows:
             all_rows.append({"config": c["name"], "decomposition": c["decomposition"], "k": info["groups"], **r})
-        by_config[c["name"]] = rows
+        by_config[c["name"]] = metrics.over_last_episodes(rows)
         summary.append(summarise(c, rows, info, eval_info))
     if not summary:
         return []

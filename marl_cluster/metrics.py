@@ -43,19 +43,23 @@ def chunk_rows(metrics, update: int, env_steps: int, wall_s: float, steps_per_s:
     return rows
 
 
+EPISODE_KEYS = ("win_rate", "loss_rate", "timeout_rate", "mean_return", "mean_length")
+
+
 class WinWindow:
-    """Each seed's win rate over its most recent episodes, pooled across chunks.
+    """Each seed's episode statistics (win rate, return, ...) over its most recent episodes.
 
     A chunk of a small run can end one or two episodes per seed (64 battles whose episodes all time
     out together), so a single chunk's win rate can read 1.00 off one lucky episode. The window
     keeps the fewest latest chunks that together hold at least `min_episodes` episodes per seed
-    (the paper's window: 100), and judges on those. A run with hundreds of battles per chunk is
-    judged on its last chunk alone, as before.
+    (the paper's window: the last 100 episodes) and pools them. A run with hundreds of battles per
+    chunk is judged on its last chunk alone.
     """
 
     def __init__(self, n_seeds: int, min_episodes: int = 100):
         self.min_episodes = min_episodes
-        self.chunks: list[list[tuple[float, float]]] = [[] for _ in range(n_seeds)]  # (wins, episodes)
+        # per seed, per kept chunk: (episodes, {key: sum over the chunk's episodes})
+        self.chunks: list[list[tuple[float, dict]]] = [[] for _ in range(n_seeds)]
 
     def add(self, rows: list[dict]) -> None:
         """One chunk's `chunk_rows` (one row per seed)."""
@@ -64,22 +68,35 @@ class WinWindow:
             if eps <= 0:
                 continue
             kept = self.chunks[int(r["seed"])]
-            kept.append((float(r["win_rate"]) * eps, eps))
-            while len(kept) > 1 and sum(e for _, e in kept[1:]) >= self.min_episodes:
+            kept.append((eps, {k: float(r[k]) * eps for k in EPISODE_KEYS if k in r}))
+            while len(kept) > 1 and sum(e for e, _ in kept[1:]) >= self.min_episodes:
                 kept.pop(0)
 
-    def rates(self) -> np.ndarray:
-        """[S] win rate per seed over its window (nan for a seed with no finished episode yet)."""
+    def rates(self, key: str = "win_rate") -> np.ndarray:
+        """[S] `key` per seed over its window (nan for a seed with no finished episode yet)."""
         out = []
         for kept in self.chunks:
-            eps = sum(e for _, e in kept)
-            out.append(sum(w for w, _ in kept) / eps if eps else float("nan"))
+            eps = sum(e for e, _ in kept)
+            out.append(sum(sums[key] for _, sums in kept) / eps if eps else float("nan"))
         return np.array(out)
 
-    def mean(self) -> float:
-        """The seeds' mean windowed win rate; nan until every seed has finished an episode."""
-        r = self.rates()
+    def mean(self, key: str = "win_rate") -> float:
+        """The seeds' mean of `key`; nan until every seed has finished an episode."""
+        r = self.rates(key)
         return float(r.mean()) if np.isfinite(r).all() else float("nan")
+
+
+def over_last_episodes(rows: list[dict], min_episodes: int = 100) -> list[dict]:
+    """Metric rows (any seeds, any order) with their `EPISODE_KEYS` replaced by each seed's
+    statistics over its latest >= `min_episodes` episodes at that point (`WinWindow`), sorted by
+    seed and steps. What the sweep summaries and the learning curves report."""
+    out = []
+    for seed in sorted({int(r["seed"]) for r in rows}):
+        window = WinWindow(1, min_episodes)
+        for r in sorted((r for r in rows if int(r["seed"]) == seed), key=lambda r: r["env_steps"]):
+            window.add([{**r, "seed": 0}])
+            out.append({**r, **{k: float(window.rates(k)[0]) for k in EPISODE_KEYS if k in r}})
+    return out
 
 
 class MetricsCSV:

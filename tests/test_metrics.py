@@ -32,3 +32,19 @@ def test_the_window_drops_chunks_it_no_longer_needs():
     np.testing.assert_allclose(w.rates(), [80 / 110])
     w.add(rows((200, 256)))  # one big chunk is a window by itself, as in a 256-battle run
     np.testing.assert_allclose(w.rates(), [200 / 256])
+
+
+def test_the_window_pools_returns_and_serves_the_curves():
+    from marl_cluster.metrics import over_last_episodes
+
+    raw = [
+        {"seed": 0, "env_steps": 10, "episodes": 0, "win_rate": float("nan"), "mean_return": float("nan")},
+        {"seed": 0, "env_steps": 20, "episodes": 60, "win_rate": 0.0, "mean_return": -1.0},
+        {"seed": 0, "env_steps": 30, "episodes": 60, "win_rate": 0.5, "mean_return": 1.0},
+        {"seed": 1, "env_steps": 20, "episodes": 200, "win_rate": 1.0, "mean_return": 2.0},
+    ]
+    got = over_last_episodes(raw[::-1])  # any order in
+    assert [(r["seed"], r["env_steps"]) for r in got] == [(0, 10), (0, 20), (0, 30), (1, 20)]
+    assert np.isnan(got[0]["win_rate"])
+    np.testing.assert_allclose([r["win_rate"] for r in got[1:]], [0.0, 0.25, 1.0])
+    np.testing.assert_allclose([r["mean_return"] for r in got[1:]], [-1.0, 0.0, 2.0])

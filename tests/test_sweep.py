@@ -112,17 +112,26 @@ def test_summary_figures_by_hand():
     from experiments.sweep import summarise
 
     nan = float("nan")
-    rows = [
-        {"seed": 0, "env_steps": 100, "wall_s": 10, "win_rate": 0.5, "mean_return": -1.0, "steps_per_s": 10},
-        {"seed": 0, "env_steps": 200, "wall_s": 20, "win_rate": 0.8, "mean_return": 0.5, "steps_per_s": 10},
-        {"seed": 0, "env_steps": 300, "wall_s": 30, "win_rate": nan, "mean_return": nan, "steps_per_s": 10},
-        {"seed": 1, "env_steps": 100, "wall_s": 10, "win_rate": 0.1, "mean_return": -2.0, "steps_per_s": 30},
-        {"seed": 1, "env_steps": 200, "wall_s": 20, "win_rate": 0.4, "mean_return": -1.0, "steps_per_s": 30},
-        {"seed": 1, "env_steps": 300, "wall_s": 30, "win_rate": 0.6, "mean_return": -0.5, "steps_per_s": 30},
-    ]
+    cols = ("seed", "env_steps", "wall_s", "episodes", "win_rate", "mean_return", "steps_per_s")
+    rows = [dict(zip(cols, v)) for v in [
+        (0, 100, 10, 100, 0.5, -1.0, 10),
+        (0, 200, 20, 100, 0.8, 0.5, 10),
+        (0, 300, 30, 0, nan, nan, 10),
+        (1, 100, 10, 100, 0.1, -2.0, 30),
+        (1, 200, 20, 100, 0.4, -1.0, 30),
+        (1, 300, 30, 100, 0.6, -0.5, 30),
+    ]]
     s = summarise({"name": "kmeans_k2", "decomposition": "kmeans"}, rows,
                   {"groups": 2, "wall_s": 40.0, "peak_rss_mb": 500.0}, None)
     assert s["final_win_mean"] == pytest.approx(0.7) and s["final_win_std"] == pytest.approx(0.1)
     assert (s["final_win_min"], s["final_win_max"]) == (0.6, 0.8)
     assert s["seeds_reaching_80"] == 1 and s["steps_to_80_median"] == 200 and s["wall_to_80_median_s"] == 20
     assert s["final_return_mean"] == pytest.approx(0.0) and s["env_steps"] == 300 and s["steps_per_s"] == 20
+    # sparse chunks are pooled up to 100 episodes: seed 1's last chunk of 1 lucky win no longer reads 1.0
+    sparse = [dict(r, episodes=50) for r in rows if r["seed"] == 1] + [
+        {"seed": 1, "env_steps": 400, "wall_s": 40, "episodes": 1, "win_rate": 1.0, "mean_return": 2.0,
+         "steps_per_s": 30}]
+    s = summarise({"name": "kmeans_k2", "decomposition": "kmeans"}, sparse,
+                  {"groups": 2, "wall_s": 40.0, "peak_rss_mb": 500.0}, None)
+    assert s["final_win_mean"] == pytest.approx((0.6 * 50 + 0.4 * 50 + 1.0) / 101)
+    assert s["seeds_reaching_80"] == 0
