@@ -2,9 +2,10 @@
 
     python -m experiments.report sweeps/hill sweeps/flat sweeps/defense --out docs
 
-For each sweep directory this copies summary.csv, curves.csv, scripted.json, curves.png and
-vs_k.png to OUT/results/MAP_*, and writes OUT/results.md. That file holds, per map, the command
-that re-runs the sweep, its total wall-clock and the summary table, all read from the sweep's
+For each sweep directory this first re-summarises the sweep from its runs' metrics (as
+`experiments.sweep` does at the end of a sweep), then copies summary.csv, curves.csv,
+scripted.json, curves.png and vs_k.png to OUT/results/MAP_*, and writes OUT/results.md. That
+file holds, per map, the command that re-runs the sweep, its total wall-clock and the summary table, all read from the sweep's
 files. The discussion of the paper's claims comes from a hand-written file (`--claims`, default
 OUT/results/claims.md), which quotes those tables and is inserted as it is.
 """
@@ -145,10 +146,17 @@ def return_table(curves_csv: str) -> str:
 
 def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
     """Copy one sweep's artefacts; returns (map name, its markdown section)."""
-    from experiments.sweep import markdown_table
+    from experiments.sweep import markdown_table, write_outputs
 
     with open(os.path.join(sweep_dir, "sweep.json")) as f:
         ident = json.load(f)
+    # re-summarise from the runs' own metrics first, so every table and plot comes from today's
+    # summarising code even for a sweep that finished before it changed
+    scripted = None
+    if os.path.exists(os.path.join(sweep_dir, "scripted.json")):
+        with open(os.path.join(sweep_dir, "scripted.json")) as f:
+            scripted = json.load(f)
+    write_outputs(sweep_dir, ident["configurations"], scripted, ident["map"])
     # files are named after the sweep directory, so two sweeps of one map (e.g. defense and a k
     # sweep of it in defense_k) keep their own figures
     name = os.path.basename(os.path.normpath(sweep_dir))
@@ -168,10 +176,6 @@ def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
             except ValueError:
                 d[k] = v
         summary.append(d)
-    scripted = None
-    if os.path.exists(os.path.join(sweep_dir, "scripted.json")):
-        with open(os.path.join(sweep_dir, "scripted.json")) as f:
-            scripted = json.load(f)
     finished = len(summary)
     asked = len(ident["configurations"])
     wall = sum(s["train_wall_s"] for s in summary)
