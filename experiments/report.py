@@ -6,8 +6,9 @@ For each sweep directory this first re-summarises the sweep from its runs' metri
 `experiments.sweep` does at the end of a sweep), then copies summary.csv, curves.csv,
 scripted.json, curves.png and vs_k.png to OUT/results/MAP_*, and writes OUT/results.md. That
 file holds, per map, the command that re-runs the sweep, its total wall-clock and the summary
-table, all read from the sweep's files. The discussion of the paper's claims comes from a hand-written file (`--claims`, default
-OUT/results/claims.md), which quotes those tables and is inserted as it is.
+table, all read from the sweep's files. The discussion of the paper's claims comes from a
+hand-written file (`--claims`, default OUT/results/claims.md), which quotes those tables and is
+inserted as it is.
 """
 
 from __future__ import annotations
