@@ -149,15 +149,44 @@ def load_run(run_dir: str, which: str = "latest"):
     return cfg, trainer, state, step
 
 
-def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest", deterministic: bool = True) -> dict:
-    """Evaluate a run directory's checkpoint (`latest` or `best`) over `episodes` battles, acting
-    on the mode of the action distribution or (`deterministic=False`) sampling."""
-    from experiments.run import evaluate_run
+def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest", deterministic: bool = True,
+                       seed_index: int = 0) -> dict:
+    """Evaluate one seed (`seed_index`) of a run directory's checkpoint (`latest` or `best`) over
+    `episodes` battles, acting on the mode of the action distribution or (`deterministic=False`)
+    sampling."""
+    import os
 
+    from experiments.run import evaluate_run, json_load
+
+    n_seeds = json_load(os.path.join(run_dir, "config.json")).get("n_seeds", 1)
+    if not 0 <= seed_index < n_seeds:  # before anything is restored or compiled
+        raise ValueError(f"--run-seed {seed_index} is out of range: the run has {n_seeds} seed(s), "
+                         f"so it is in [0, {n_seeds - 1}]")
     cfg, trainer, state, step = load_run(run_dir, which)
-    out = evaluate_run(trainer, state, cfg, run_dir, episodes, gif=False, deterministic=deterministic)
+    out = evaluate_run(trainer, state, cfg, run_dir, episodes, gif=False, deterministic=deterministic,
+                       seed_index=seed_index)
     out.update({"run": run_dir, "checkpoint": which, "update": step, "policy": "trained"})
     return out
+
+
+def record_all_seeds(run_dir: str, episodes: int) -> list[dict]:
+    """Evaluate every seed of a run's latest checkpoint (mode and sampled) and record them in the
+    run's eval.json under "seeds", as a multi-seed `experiments.run` does when it finishes."""
+    import os
+
+    from experiments.run import evaluate_seeds, json_load
+
+    cfg, trainer, state, step = load_run(run_dir, "latest")
+    seeds = evaluate_seeds(trainer, state, cfg, run_dir, episodes)
+    path = os.path.join(run_dir, "eval.json")
+    record = json_load(path) if os.path.exists(path) else {}
+    if record.get("update", step) != step:
+        raise RuntimeError(f"{path} is of update {record['update']} but the latest checkpoint is update {step}")
+    record["seeds"] = seeds
+    with open(path + ".tmp", "w") as f:
+        json.dump(record, f, indent=2)
+    os.replace(path + ".tmp", path)
+    return seeds
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -169,6 +198,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default="latest", choices=["latest", "best"], help="for a run directory")
     ap.add_argument("--sample", action="store_true",
                     help="for a run directory: sample actions as in training instead of taking the mode")
+    ap.add_argument("--run-seed", type=int, default=0, help="for a run directory: which of its seeds to evaluate")
+    ap.add_argument("--all-seeds", action="store_true",
+                    help="for a run directory: evaluate every seed (mode and sampled) and record them in its "
+                         "eval.json under 'seeds'")
     ap.add_argument("--with-scripted", action="store_true",
                     help="for a run directory: also evaluate blob and reference on its map, for comparison")
     ap.add_argument("--policy", default="blob",
@@ -188,8 +221,21 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"{args.map} is a directory but holds no run (no config.json)")
         if args.episodes < 1:
             ap.error(f"--episodes must be >= 1, got {args.episodes}")
+        if args.all_seeds:
+            if args.sample or args.checkpoint != "latest" or args.run_seed != 0:
+                ap.error("--all-seeds evaluates every seed of the latest checkpoint, by the mode and sampled; "
+                         "it takes no --sample, --checkpoint best or --run-seed")
+            try:
+                for one in record_all_seeds(args.map, args.episodes):
+                    print(json.dumps({"run": args.map, "episodes": args.episodes, **one}))
+            except (FileNotFoundError, RuntimeError) as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 2
+            return 0
         try:
-            res = [evaluate_saved_run(args.map, args.episodes, args.checkpoint, not args.sample)]
+            res = [evaluate_saved_run(args.map, args.episodes, args.checkpoint, not args.sample, args.run_seed)]
+        except ValueError as e:
+            ap.error(str(e))
         except (FileNotFoundError, RuntimeError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2

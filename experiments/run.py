@@ -276,7 +276,7 @@ def train(cfg, out: str, args, devices) -> int:
                                   "seeds, min-max shaded")
     summary = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=not args.no_gif)
     summary["update"] = int(np.max(state.update))
-    keys = ("win_rate", "win_rate_ci95", "loss_rate", "timeout_rate", "mean_return")
+    keys = EVAL_KEYS
     # the mode of a briefly trained policy can behave very differently from its samples (hill:
     # 0.07 against 0.46), so the sampled policy is evaluated too
     sampled = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=False, deterministic=False)
@@ -296,6 +296,8 @@ def train(cfg, out: str, args, devices) -> int:
                     summary["best"][mode] = {k: b[k] for k in keys}
         finally:
             reader.close()
+    if cfg.n_seeds > 1:  # one seed is not a result: every seed's final policy, from the usual spawn
+        summary["seeds"] = evaluate_seeds(trainer, state, cfg, out, args.eval_episodes)
     summary["stopped"] = status
     summary["train_wall_s"] = time.perf_counter() - t0
     with open(os.path.join(out, "eval.json"), "w") as f:
@@ -304,12 +306,30 @@ def train(cfg, out: str, args, devices) -> int:
     return 1 if status == "nan" else 0
 
 
+EVAL_KEYS = ("win_rate", "win_rate_ci95", "loss_rate", "timeout_rate", "mean_return")
+
+
+def evaluate_seeds(trainer, state, cfg, out: str, episodes: int) -> list[dict]:
+    """Every seed of a run evaluated over `episodes` battles, by the mode and by sampled actions:
+    [{"seed_index": s, "mode": {...}, "sampled": {...}}, ...] (the `EVAL_KEYS` of each)."""
+    res = []
+    for s in range(cfg.n_seeds):
+        one = {"seed_index": s}
+        for mode, det in (("mode", True), ("sampled", False)):
+            e = evaluate_run(trainer, state, cfg, out, episodes, gif=False, deterministic=det, seed_index=s)
+            one[mode] = {k: e[k] for k in EVAL_KEYS}
+        res.append(one)
+    return res
+
+
 _EVALUATORS: dict = {}  # (trainer id, batch, deterministic) -> jitted player: one compile per mode
 
 
-def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True, deterministic: bool = True) -> dict:
-    """Evaluate seed 0's policy over `episodes` battles, acting on the mode of its action
-    distribution (`deterministic`) or sampling as in training; optionally render one to eval.gif."""
+def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True, deterministic: bool = True,
+                 seed_index: int = 0) -> dict:
+    """Evaluate one seed's policy (`seed_index` of the run's vmapped seeds) over `episodes` battles,
+    acting on the mode of its action distribution (`deterministic`) or sampling as in training;
+    optionally render one to eval.gif."""
     import jax
     import numpy as np
 
@@ -318,8 +338,8 @@ def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True,
     from marl_cluster.distributed import host_copy
 
     # a host copy: process 0 evaluates alone, on its own device
-    variables = jax.tree_util.tree_map(lambda a: a[0], host_copy({"params": state.params,
-                                                                  "batch_stats": state.batch_stats}))
+    variables = jax.tree_util.tree_map(lambda a: a[seed_index], host_copy({"params": state.params,
+                                                                           "batch_stats": state.batch_stats}))
     if not variables["batch_stats"]:
         variables = {"params": variables["params"]}
     batch = min(episodes, 500)
@@ -342,7 +362,7 @@ def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True,
     lo, hi = wilson_interval(wins, episodes)
     summary = {
         "map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": cfg.env.n_groups,
-        "episodes": episodes, "actions": "mode" if deterministic else "sampled",
+        "seed_index": seed_index, "episodes": episodes, "actions": "mode" if deterministic else "sampled",
         "win_rate": wins / episodes, "win_rate_ci95": [lo, hi],
         "loss_rate": float(res["loss"].mean()), "timeout_rate": float(res["timeout"].mean()),
         "mean_return": float(res["return"].mean()), "mean_allies_alive": float(res["allies_alive"].mean()),

@@ -149,8 +149,22 @@ def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | 
         "wall_to_80_median_s": float(np.median(np.array(reach_wall)[reached])) if reached.any() else float("nan"),
         "train_wall_s": run_info["wall_s"], "peak_rss_mb": run_info["peak_rss_mb"],
         "steps_per_s": float(np.median([r["steps_per_s"] for r in rows])),
-        "eval_win_rate_seed0": eval_info["win_rate"] if eval_info else float("nan"),
+        **eval_columns(eval_info),
     }
+
+
+def eval_columns(eval_info: dict | None) -> dict:
+    """The evaluation from the usual spawn (eval.json): mean win rate over the evaluated seeds by
+    the mode and by sampled actions, and how many seeds that is (all of them where eval.json has
+    "seeds", else seed 0 alone)."""
+    nan = float("nan")
+    if not eval_info:
+        return {"eval_seeds": 0, "eval_win_mode": nan, "eval_win_sampled": nan}
+    seeds = eval_info.get("seeds") or [{"mode": eval_info, "sampled": eval_info.get("sampled", {})}]
+    mode = [s["mode"]["win_rate"] for s in seeds]
+    sampled = [s["sampled"].get("win_rate", nan) for s in seeds]
+    return {"eval_seeds": len(seeds), "eval_win_mode": sum(mode) / len(mode),
+            "eval_win_sampled": sum(sampled) / len(sampled)}
 
 
 def _last(rows, seed, key):
@@ -164,7 +178,7 @@ def _last(rows, seed, key):
 SUMMARY_COLUMNS = [
     "config", "decomposition", "k", "seeds", "env_steps", "final_win_mean", "final_win_std", "final_win_min",
     "final_win_max", "final_return_mean", "seeds_reaching_80", "steps_to_80_median", "wall_to_80_median_s",
-    "train_wall_s", "peak_rss_mb", "steps_per_s", "eval_win_rate_seed0",
+    "train_wall_s", "peak_rss_mb", "steps_per_s", "eval_seeds", "eval_win_mode", "eval_win_sampled",
 ]
 
 
@@ -219,8 +233,9 @@ def _fmt(v, spec):
 
 def markdown_table(summary: list[dict], scripted: dict | None) -> str:
     head = ("| configuration | groups | seeds | steps | final win rate (mean ± sd, min–max) | final return | "
-            "seeds ≥ 80 % | steps to 80 % | wall to 80 % | train wall | decisions/s | peak RSS |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "seeds ≥ 80 % | steps to 80 % | wall to 80 % | train wall | decisions/s | peak RSS | "
+            "evaluation, mode / sampled (seeds) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for s in summary:
         lines.append(
@@ -229,7 +244,9 @@ def markdown_table(summary: list[dict], scripted: dict | None) -> str:
             f"({_fmt(s['final_win_min'], '.2f')}–{_fmt(s['final_win_max'], '.2f')}) | "
             f"{_fmt(s['final_return_mean'], '.2f')} | {s['seeds_reaching_80']}/{s['seeds']} | "
             f"{_fmt(s['steps_to_80_median'], ',.0f')} | {_fmt(s['wall_to_80_median_s'], '.0f')} s | "
-            f"{s['train_wall_s']:.0f} s | {s['steps_per_s']:,.0f} | {s['peak_rss_mb']:,.0f} MiB |"
+            f"{s['train_wall_s']:.0f} s | {s['steps_per_s']:,.0f} | {s['peak_rss_mb']:,.0f} MiB | "
+            f"{_fmt(s.get('eval_win_mode', float('nan')), '.2f')} / "
+            f"{_fmt(s.get('eval_win_sampled', float('nan')), '.2f')} ({int(s.get('eval_seeds', 0))}) |"
         )
     text = head + "\n".join(lines) + "\n"
     if scripted:

@@ -117,3 +117,26 @@ def test_evaluate_a_saved_run(full_run, capsys):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["policy"] == "trained" and out["episodes"] == 4 and out["update"] == 4
     assert evaluate.main([full_run, "--episodes", "4", "--checkpoint", "best"]) == 0
+
+
+def test_every_seed_is_evaluated(tmp_path, capsys):
+    """A multi-seed run evaluates every seed; `experiments.evaluate --all-seeds` and `--run-seed`
+    reproduce those figures from the checkpoint (same battles, same policy)."""
+    from experiments import evaluate
+
+    out = str(tmp_path / "two")
+    assert run.main(TINY + ["--out", out, "--seeds", "2", "--no-gif", "--eval-episodes", "4"]) == 0
+    ev = json.load(open(os.path.join(out, "eval.json")))
+    assert [s["seed_index"] for s in ev["seeds"]] == [0, 1]
+    assert ev["seeds"][0]["mode"]["win_rate"] == ev["win_rate"]
+    assert ev["seeds"][0]["sampled"] == ev["sampled"]
+    capsys.readouterr()
+    assert evaluate.main([out, "--episodes", "4", "--run-seed", "1"]) == 0
+    one = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert one["seed_index"] == 1 and one["mean_return"] == ev["seeds"][1]["mode"]["mean_return"]
+    before = ev["seeds"]
+    assert evaluate.main([out, "--episodes", "4", "--all-seeds"]) == 0
+    assert json.load(open(os.path.join(out, "eval.json")))["seeds"] == before
+    with pytest.raises(SystemExit):
+        evaluate.main([out, "--run-seed", "2"])
+    assert "--run-seed 2 is out of range: the run has 2 seed(s)" in capsys.readouterr().err
