@@ -276,11 +276,10 @@ def train(cfg, out: str, args, devices) -> int:
                                   "seeds, min-max shaded")
     summary = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=not args.no_gif)
     summary["update"] = int(np.max(state.update))
-    keys = EVAL_KEYS
     # the mode of a briefly trained policy can behave very differently from its samples (hill:
     # 0.07 against 0.46), so the sampled policy is evaluated too
     sampled = evaluate_run(trainer, state, cfg, out, args.eval_episodes, gif=False, deterministic=False)
-    summary["sampled"] = {k: sampled[k] for k in keys}
+    summary["sampled"] = {k: sampled[k] for k in EVAL_KEYS}
     if jax.process_count() == 1:  # a restore outside the other processes would wait for them
         # PPO can lose a strategy it had found: evaluate the best checkpoint (by training win rate) too
         from marl_cluster.checkpoint import RunCheckpoints
@@ -293,11 +292,13 @@ def train(cfg, out: str, args, devices) -> int:
                 summary["best"] = {"update": int(best_step)}
                 for mode, det in (("mode", True), ("sampled", False)):
                     b = evaluate_run(trainer, best_state, cfg, out, args.eval_episodes, gif=False, deterministic=det)
-                    summary["best"][mode] = {k: b[k] for k in keys}
+                    summary["best"][mode] = {k: b[k] for k in EVAL_KEYS}
         finally:
             reader.close()
     if cfg.n_seeds > 1:  # one seed is not a result: every seed's final policy, from the usual spawn
-        summary["seeds"] = evaluate_seeds(trainer, state, cfg, out, args.eval_episodes)
+        seed0 = {"seed_index": 0, "mode": {k: summary[k] for k in EVAL_KEYS}, "sampled": summary["sampled"]}
+        summary["seeds"] = [seed0] + evaluate_seeds(trainer, state, cfg, out, args.eval_episodes,
+                                                    range(1, cfg.n_seeds))
     summary["stopped"] = status
     summary["train_wall_s"] = time.perf_counter() - t0
     with open(os.path.join(out, "eval.json"), "w") as f:
@@ -309,11 +310,12 @@ def train(cfg, out: str, args, devices) -> int:
 EVAL_KEYS = ("win_rate", "win_rate_ci95", "loss_rate", "timeout_rate", "mean_return")
 
 
-def evaluate_seeds(trainer, state, cfg, out: str, episodes: int) -> list[dict]:
-    """Every seed of a run evaluated over `episodes` battles, by the mode and by sampled actions:
-    [{"seed_index": s, "mode": {...}, "sampled": {...}}, ...] (the `EVAL_KEYS` of each)."""
+def evaluate_seeds(trainer, state, cfg, out: str, episodes: int, seeds=None) -> list[dict]:
+    """The run's seeds (`seeds`, default all) evaluated over `episodes` battles, by the mode and by
+    sampled actions: [{"seed_index": s, "mode": {...}, "sampled": {...}}, ...] (the `EVAL_KEYS` of
+    each)."""
     res = []
-    for s in range(cfg.n_seeds):
+    for s in range(cfg.n_seeds) if seeds is None else seeds:
         one = {"seed_index": s}
         for mode, det in (("mode", True), ("sampled", False)):
             e = evaluate_run(trainer, state, cfg, out, episodes, gif=False, deterministic=det, seed_index=s)
