@@ -214,19 +214,22 @@ LANE_COLUMNS = (
 
 
 def lanes_section(lanes_dir: str, results_dir: str) -> str:
-    """Copy experiments.lanes' lanes.json / lanes.png; returns the markdown section."""
+    """Copy experiments.lanes' lanes.json / lanes.png as results/NAME.json / NAME.png, NAME being
+    the analysis directory's name (so two analyses of one map do not overwrite each other); returns
+    the markdown section."""
     with open(os.path.join(lanes_dir, "lanes.json")) as f:
         d = json.load(f)
-    shutil.copyfile(os.path.join(lanes_dir, "lanes.json"), os.path.join(results_dir, f"{d['map']}_lanes.json"))
+    name = os.path.basename(os.path.normpath(lanes_dir))
+    shutil.copyfile(os.path.join(lanes_dir, "lanes.json"), os.path.join(results_dir, f"{name}.json"))
     if os.path.exists(os.path.join(lanes_dir, "lanes.png")):
-        shutil.copyfile(os.path.join(lanes_dir, "lanes.png"), os.path.join(results_dir, f"{d['map']}_lanes.png"))
+        shutil.copyfile(os.path.join(lanes_dir, "lanes.png"), os.path.join(results_dir, f"{name}.png"))
 
     def cell(v):
         return "–" if v is None else f"{v:.2f}"
 
     runs = " ".join(d["runs"])
     lines = [
-        f"### Behaviour on {d['map']}: lanes, reserve, reinforcement",
+        f"### Behaviour on {d['map']} ({name}): lanes, reserve, reinforcement",
         "",
         f"`python -m experiments.lanes {runs} --episodes {d['episodes']} --lookahead {d['lookahead']}`",
         "",
@@ -242,8 +245,8 @@ def lanes_section(lanes_dir: str, results_dir: str) -> str:
     ]
     for label, summ in d["policies"].items():
         lines.append(f"| {label} | " + " | ".join(cell(summ.get(k)) for k, _ in LANE_COLUMNS) + " |")
-    lines += ["", f"![{d['map']}: lanes](results/{d['map']}_lanes.png)", "",
-              f"Raw data: [`{d['map']}_lanes.json`](results/{d['map']}_lanes.json).", ""]
+    lines += ["", f"![{name}](results/{name}.png)", "",
+              f"Raw data: [`{name}.json`](results/{name}.json).", ""]
     return "\n".join(lines)
 
 
@@ -275,10 +278,11 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Machine: {machine()}.",
         "",
-        "Columns: the final win rate is each seed's win rate over the episodes that ended in its last "
-        "chunk of updates (hundreds of battles, more than the paper's last 100 episodes), as mean ± sd "
-        "and min–max over seeds. Steps and wall-clock to 80 % are medians over the seeds that got "
-        "there. Decisions/s is the median over chunks, for all seeds together. Peak RSS is the "
+        "Columns: the final win rate is each seed's win rate over its last 100 episodes (the paper's "
+        "window: the last chunks of updates whose episodes add up to at least 100), as mean ± sd "
+        "and min–max over seeds. 'Evaluation' plays each seed's final policy from the usual spawn, "
+        "by the mode of its actions and by sampling them. Steps and wall-clock to 80 % are medians "
+        "over the seeds that got there. Decisions/s is the median over chunks, for all seeds together. Peak RSS is the "
         "configuration's process. 'Scripted' lines are `experiments.evaluate` over 1,000 episodes.",
         "",
         "## Runs",

@@ -84,7 +84,7 @@ def test_report_collects_a_sweep_into_results_md(tiny, tmp_path):
     out, _ = tiny
     claims = tmp_path / "claims.md"
     claims.write_text("Hand-written discussion.")
-    lanes_dir = tmp_path / "lanes"
+    lanes_dir = tmp_path / "defense_am_lanes"
     lanes_dir.mkdir()
     policy = {"win_rate": 0.5, "allocation_corr": None, "allocation_error": 0.25, "in_centre_at_contact": 0.75,
               "reserve_share": 0.5, "reserve_to_weaker": 0.125, "reserve_to_other": 0.0}
@@ -99,7 +99,8 @@ def test_report_collects_a_sweep_into_results_md(tiny, tmp_path):
     assert "| kmeans_k2 | 2 | 1 | 64 |" in text and "| independent | 6 | 1 | 64 |" in text
     assert "Hand-written discussion." in text
     assert "| blob | 0.50 | – | 0.25 | 0.75 | 0.50 | 0.12 | 0.00 |" in text
-    assert (tmp_path / "docs" / "results" / "defense_lanes.json").exists()
+    assert (tmp_path / "docs" / "results" / "defense_am_lanes.json").exists()
+    assert "### Behaviour on defense (defense_am_lanes)" in text
     for name in ("summary.csv", "curves.csv", "scripted.json", "curves.png"):
         assert (tmp_path / "docs" / "results" / f"skirmish_{name}").exists(), name
     bad = subprocess.run([sys.executable, "-m", "experiments.report", str(tmp_path)], cwd=ROOT, capture_output=True,
