@@ -10,7 +10,7 @@ directory with all of `experiments.run`'s artefacts and a `train.log`. The sweep
   * sweep.json       what was asked for (a different sweep in the same directory is refused)
   * scripted.json    the scripted armies (blob, the map's reference) on the same map
   * curves.csv       every configuration's metric rows (one per chunk and seed)
-  * summary.csv      per configuration: final win rate over seeds, steps and wall-clock to 80 %,
+  * summary.csv      per configuration: final win rate over seeds, steps, episodes and wall-clock to 80 %,
                      total wall-clock, peak RSS (also printed as summary.md)
   * curves.png       the paper's Figure 3 (metrics.plot_curves): return and win rate over the last
                      100 episodes against steps
@@ -126,16 +126,23 @@ def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | 
 
     rows = over_last_episodes(rows)
     seeds = sorted({int(r["seed"]) for r in rows})
-    finals, reach_steps, reach_wall = [], [], []
+    finals, reach_steps, reach_wall, reach_episodes = [], [], [], []
     for s in seeds:
         mine = sorted((r for r in rows if int(r["seed"]) == s), key=lambda r: r["env_steps"])
-        rated = [r for r in mine if np.isfinite(r["win_rate"])]
-        finals.append(rated[-1]["win_rate"] if rated else float("nan"))
-        hit = next((r for r in rated if r["win_rate"] >= TARGET), None)
+        # episodes finished up to and including each chunk: the paper counts convergence in episodes
+        done = np.cumsum([float(r["episodes"]) for r in mine])
+        rated = [(r, n) for r, n in zip(mine, done) if np.isfinite(r["win_rate"])]
+        finals.append(rated[-1][0]["win_rate"] if rated else float("nan"))
+        hit, n = next(((r, n) for r, n in rated if r["win_rate"] >= TARGET), (None, float("nan")))
         reach_steps.append(hit["env_steps"] if hit else float("nan"))
         reach_wall.append(hit["wall_s"] if hit else float("nan"))
+        reach_episodes.append(n)
     finals = np.array(finals, float)
     reached = np.isfinite(np.array(reach_steps))
+
+    def median_reached(values):
+        return float(np.median(np.array(values)[reached])) if reached.any() else float("nan")
+
     return {
         "config": config["name"], "decomposition": config["decomposition"], "k": run_info["groups"],
         "seeds": len(seeds), "env_steps": int(max(r["env_steps"] for r in rows)),
@@ -145,8 +152,9 @@ def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | 
         "final_win_max": float(np.nanmax(finals)) if np.isfinite(finals).any() else float("nan"),
         "final_return_mean": float(np.nanmean([_last(rows, s, "mean_return") for s in seeds])),
         "seeds_reaching_80": int(reached.sum()),
-        "steps_to_80_median": float(np.median(np.array(reach_steps)[reached])) if reached.any() else float("nan"),
-        "wall_to_80_median_s": float(np.median(np.array(reach_wall)[reached])) if reached.any() else float("nan"),
+        "steps_to_80_median": median_reached(reach_steps),
+        "episodes_to_80_median": median_reached(reach_episodes),
+        "wall_to_80_median_s": median_reached(reach_wall),
         "train_wall_s": run_info["wall_s"], "peak_rss_mb": run_info["peak_rss_mb"],
         "steps_per_s": float(np.median([r["steps_per_s"] for r in rows])),
         **eval_columns(eval_info),
@@ -177,7 +185,8 @@ def _last(rows, seed, key):
 
 SUMMARY_COLUMNS = [
     "config", "decomposition", "k", "seeds", "env_steps", "final_win_mean", "final_win_std", "final_win_min",
-    "final_win_max", "final_return_mean", "seeds_reaching_80", "steps_to_80_median", "wall_to_80_median_s",
+    "final_win_max", "final_return_mean", "seeds_reaching_80", "steps_to_80_median", "episodes_to_80_median",
+    "wall_to_80_median_s",
     "train_wall_s", "peak_rss_mb", "steps_per_s", "eval_seeds", "eval_win_mode", "eval_win_sampled",
 ]
 
@@ -233,9 +242,9 @@ def _fmt(v, spec):
 
 def markdown_table(summary: list[dict], scripted: dict | None) -> str:
     head = ("| configuration | groups | seeds | steps | final win rate (mean ± sd, min–max) | final return | "
-            "seeds ≥ 80 % | steps to 80 % | wall to 80 % | train wall | decisions/s | peak RSS | "
+            "seeds ≥ 80 % | steps to 80 % | episodes to 80 % | wall to 80 % | train wall | decisions/s | peak RSS | "
             "evaluation, mode / sampled (seeds) |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for s in summary:
         lines.append(
@@ -243,7 +252,8 @@ def markdown_table(summary: list[dict], scripted: dict | None) -> str:
             f"{_fmt(s['final_win_mean'], '.2f')} ± {_fmt(s['final_win_std'], '.2f')} "
             f"({_fmt(s['final_win_min'], '.2f')}–{_fmt(s['final_win_max'], '.2f')}) | "
             f"{_fmt(s['final_return_mean'], '.2f')} | {s['seeds_reaching_80']}/{s['seeds']} | "
-            f"{_fmt(s['steps_to_80_median'], ',.0f')} | {_fmt(s['wall_to_80_median_s'], '.0f')} s | "
+            f"{_fmt(s['steps_to_80_median'], ',.0f')} | {_fmt(s.get('episodes_to_80_median', float('nan')), ',.0f')} | "
+            f"{_fmt(s['wall_to_80_median_s'], '.0f')} s | "
             f"{s['train_wall_s']:.0f} s | {s['steps_per_s']:,.0f} | {s['peak_rss_mb']:,.0f} MiB | "
             f"{_fmt(s.get('eval_win_mode', float('nan')), '.2f')} / "
             f"{_fmt(s.get('eval_win_sampled', float('nan')), '.2f')} ({int(s.get('eval_seeds', 0))}) |"

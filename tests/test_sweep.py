@@ -128,6 +128,7 @@ def test_summary_figures_by_hand():
     assert s["final_win_mean"] == pytest.approx(0.7) and s["final_win_std"] == pytest.approx(0.1)
     assert (s["final_win_min"], s["final_win_max"]) == (0.6, 0.8)
     assert s["seeds_reaching_80"] == 1 and s["steps_to_80_median"] == 200 and s["wall_to_80_median_s"] == 20
+    assert s["episodes_to_80_median"] == 200  # seed 0's 100 + 100 episodes by step 200
     assert s["final_return_mean"] == pytest.approx(0.0) and s["env_steps"] == 300 and s["steps_per_s"] == 20
     # sparse chunks are pooled up to 100 episodes: seed 1's last chunk of 1 lucky win no longer reads 1.0
     sparse = [dict(r, episodes=50) for r in rows if r["seed"] == 1] + [
