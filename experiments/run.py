@@ -222,7 +222,7 @@ def train(cfg, out: str, args, devices) -> int:
         past = [r for r in metrics.read_csv(os.path.join(out, "metrics.csv")) if r["update"] <= start_update]
         for u in sorted({r["update"] for r in past}):
             window.add([r for r in past if r["update"] == u])
-            if np.isfinite(window.mean()):
+            if window.full().all():
                 best = max(best, window.mean())
     bar = tqdm(total=n_chunks * per_chunk * cfg.steps_per_update, initial=done_chunks * per_chunk *
                cfg.steps_per_update, unit="step", unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map,
@@ -253,14 +253,16 @@ def train(cfg, out: str, args, devices) -> int:
         window.add(rows)
         win = window.rates()
         mean_win = window.mean()
-        # the first checkpoint is also the first "best", until a chunk measures a win rate
-        is_best = (np.isfinite(mean_win) and mean_win > best) or ckpt.best.latest_step() is None
-        best = max(best, mean_win) if np.isfinite(mean_win) else best
+        # the first checkpoint is also the first "best", until every seed has 100 episodes to be
+        # judged on (before that a seed's rate can be 1.00 off its first three episodes)
+        measured = bool(window.full().all())
+        is_best = (measured and mean_win > best) or ckpt.best.latest_step() is None
+        best = max(best, mean_win) if measured else best
         ckpt.save(update, state, best=bool(is_best))
         bar.update(per_chunk * cfg.steps_per_update)
         rets = [r["mean_return"] for r in rows if np.isfinite(r["mean_return"])]
         bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
-        if np.isfinite(win).all() and win.min() >= args.target_win_rate:
+        if window.full().all() and win.min() >= args.target_win_rate:
             status = "solved"
             break
     bar.close()

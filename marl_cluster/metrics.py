@@ -44,6 +44,7 @@ def chunk_rows(metrics, update: int, env_steps: int, wall_s: float, steps_per_s:
 
 
 EPISODE_KEYS = ("win_rate", "loss_rate", "timeout_rate", "mean_return", "mean_length")
+WINDOW = 100  # episodes: the paper reports win rate and return over each run's last 100 episodes
 
 
 class WinWindow:
@@ -56,7 +57,7 @@ class WinWindow:
     chunk is judged on its last chunk alone.
     """
 
-    def __init__(self, n_seeds: int, min_episodes: int = 100):
+    def __init__(self, n_seeds: int, min_episodes: int = WINDOW):
         self.min_episodes = min_episodes
         # per seed, per kept chunk: (episodes, {key: sum over the chunk's episodes})
         self.chunks: list[list[tuple[float, dict]]] = [[] for _ in range(n_seeds)]
@@ -80,13 +81,19 @@ class WinWindow:
             out.append(sum(sums[key] for _, sums in kept) / eps if eps else float("nan"))
         return np.array(out)
 
+    def full(self) -> np.ndarray:
+        """[S] bool: whether each seed's window holds `min_episodes` episodes. Before that the rates
+        are over every episode so far (three lucky episodes read 1.00), which is fine to plot but
+        not to call a run solved or a checkpoint the best on."""
+        return np.array([sum(e for e, _ in kept) >= self.min_episodes for kept in self.chunks])
+
     def mean(self, key: str = "win_rate") -> float:
         """The seeds' mean of `key`; nan until every seed has finished an episode."""
         r = self.rates(key)
         return float(r.mean()) if np.isfinite(r).all() else float("nan")
 
 
-def over_last_episodes(rows: list[dict], min_episodes: int = 100) -> list[dict]:
+def over_last_episodes(rows: list[dict], min_episodes: int = WINDOW) -> list[dict]:
     """Metric rows (any seeds, any order) with their `EPISODE_KEYS` replaced by each seed's
     statistics over its latest >= `min_episodes` episodes at that point (`WinWindow`), sorted by
     seed and steps. What the sweep summaries and the learning curves report."""

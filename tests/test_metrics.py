@@ -21,6 +21,9 @@ def test_a_lucky_sparse_chunk_does_not_read_as_solved():
     # seed 0: 1 win in 65 episodes, not 1.00 off its last chunk's single episode
     np.testing.assert_allclose(w.rates(), [1 / 65, 2 / 64])
     np.testing.assert_allclose(w.mean(), (1 / 65 + 2 / 64) / 2)
+    assert not w.full().any()  # 65 and 64 episodes: rates to plot, not yet to judge a run on
+    w.add(rows((3, 3), (40, 40)))
+    assert w.full().tolist() == [False, True]  # 68 and 104 episodes
 
 
 def test_the_window_drops_chunks_it_no_longer_needs():

@@ -138,3 +138,19 @@ def test_summary_figures_by_hand():
                   {"groups": 2, "wall_s": 40.0, "peak_rss_mb": 500.0}, None)
     assert s["final_win_mean"] == pytest.approx((0.6 * 50 + 0.4 * 50 + 1.0) / 101)
     assert s["seeds_reaching_80"] == 0
+
+
+def test_reaching_80_needs_100_episodes():
+    """Seed 0 reads 1.00 off its first 3 episodes; that is not a full window, so it reaches 80 %
+    only at step 300, when its latest 100 episodes win 90 %."""
+    from experiments.sweep import summarise
+
+    cols = ("seed", "env_steps", "wall_s", "episodes", "win_rate", "mean_return", "steps_per_s")
+    rows = [dict(zip(cols, v)) for v in [
+        (0, 100, 10, 3, 1.0, 1.0, 10),
+        (0, 200, 20, 100, 0.5, 0.0, 10),
+        (0, 300, 30, 100, 0.9, 1.0, 10),
+    ]]
+    s = summarise({"name": "kmeans_k1", "decomposition": "kmeans"}, rows,
+                  {"groups": 1, "wall_s": 40.0, "peak_rss_mb": 500.0}, None)
+    assert s["seeds_reaching_80"] == 1 and s["steps_to_80_median"] == 300 and s["episodes_to_80_median"] == 203
