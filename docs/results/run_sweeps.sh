@@ -10,6 +10,8 @@ python -m experiments.sweep defense --k 1 2 4 --independent --grid $AM --total-s
 python -m experiments.lanes $OUT/defense_am/kmeans_k1 $OUT/defense_am/kmeans_k2 $OUT/defense_am/kmeans_k4 $OUT/defense_am/grid_k4 --episodes 300 --out $OUT/defense_am_lanes
 # a longer budget on hill for the clustered agents alone (the independent agent at 5e5 would take ~2 h)
 python -m experiments.sweep hill --k 3 4 $AM --total-steps 5e5 --out $OUT/hill_long > $OUT/hill_long.log 2>&1
+# flat at 1.5x flat_am's budget, the best k there against the independent agent
+python -m experiments.sweep flat --k 4 --independent $AM --total-steps 1.5e5 --out $OUT/flat_long > $OUT/flat_long.log 2>&1
 # (hill_am ran before runs evaluated every seed themselves; its seeds were evaluated afterwards with
 #  `python -m experiments.evaluate sweeps/hill_am/CONFIG --all-seeds --episodes 200`, which a re-run
 #  no longer needs)
@@ -22,4 +24,4 @@ python -m experiments.sweep defense --k 2 4 --independent --grid $COMMON --total
 python -m experiments.sweep defense --k 1 2 3 4 6 8 $COMMON --total-steps 8e4 --out $OUT/defense_k > $OUT/defense_k.log 2>&1
 # the same analysis of the older move-stance defense runs
 python -m experiments.lanes $OUT/defense/kmeans_k2 $OUT/defense/kmeans_k4 $OUT/defense/grid_k4 --episodes 300 --out $OUT/defense_lanes
-python -m experiments.report $OUT/hill_am $OUT/flat_am $OUT/defense_am $OUT/hill_long $OUT/hill $OUT/flat $OUT/defense $OUT/defense_k --lanes $OUT/defense_am_lanes --lanes $OUT/defense_lanes --out docs
+python -m experiments.report $OUT/hill_am $OUT/flat_am $OUT/defense_am $OUT/hill_long $OUT/flat_long $OUT/hill $OUT/flat $OUT/defense $OUT/defense_k --lanes $OUT/defense_am_lanes --lanes $OUT/defense_lanes --out docs
