@@ -281,8 +281,9 @@ def main(argv: list[str] | None = None) -> int:
         "Columns: the final win rate is each seed's win rate over its last 100 episodes (the paper's "
         "window: the last chunks of updates whose episodes add up to at least 100), as mean ± sd "
         "and min–max over seeds. 'Evaluation' plays each seed's final policy from the usual spawn, "
-        "by the mode of its actions and by sampling them. Steps and wall-clock to 80 % are medians "
-        "over the seeds that got there. Decisions/s is the median over chunks, for all seeds together. Peak RSS is the "
+        "by the mode of its actions and by sampling them. Steps, episodes and wall-clock to 80 % "
+        "are medians over the seeds that got there (at a seed's first full 100-episode window at 80 % "
+        "or above). Decisions/s is the median over chunks, for all seeds together. Peak RSS is the "
         "configuration's process. 'Scripted' lines are `experiments.evaluate` over 1,000 episodes.",
         "",
         "## Runs",
