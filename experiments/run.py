@@ -262,7 +262,7 @@ def train(cfg, out: str, args, devices) -> int:
         bar.update(per_chunk * cfg.steps_per_update)
         rets = [r["mean_return"] for r in rows if np.isfinite(r["mean_return"])]
         bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
-        if window.full().all() and win.min() >= args.target_win_rate:
+        if measured and win.min() >= args.target_win_rate:
             status = "solved"
             break
     bar.close()

@@ -122,7 +122,7 @@ def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | 
     each seed's over its latest >= 100 episodes at each chunk (`metrics.over_last_episodes`)."""
     import numpy as np
 
-    from marl_cluster.metrics import WINDOW, over_last_episodes
+    from marl_cluster.metrics import over_last_episodes
 
     rows = over_last_episodes(rows)
     seeds = sorted({int(r["seed"]) for r in rows})
@@ -134,7 +134,7 @@ def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | 
         rated = [(r, n) for r, n in zip(mine, done) if np.isfinite(r["win_rate"])]
         finals.append(rated[-1][0]["win_rate"] if rated else float("nan"))
         # reaching 80 % needs a full window: before 100 episodes a seed can read 1.00 off three
-        hit, n = next(((r, n) for r, n in rated if r["win_rate"] >= TARGET and n >= WINDOW),
+        hit, n = next(((r, n) for r, n in rated if r["win_rate"] >= TARGET and r["window_full"]),
                       (None, float("nan")))
         reach_steps.append(hit["env_steps"] if hit else float("nan"))
         reach_wall.append(hit["wall_s"] if hit else float("nan"))

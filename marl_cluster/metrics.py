@@ -95,14 +95,16 @@ class WinWindow:
 
 def over_last_episodes(rows: list[dict], min_episodes: int = WINDOW) -> list[dict]:
     """Metric rows (any seeds, any order) with their `EPISODE_KEYS` replaced by each seed's
-    statistics over its latest >= `min_episodes` episodes at that point (`WinWindow`), sorted by
-    seed and steps. What the sweep summaries and the learning curves report."""
+    statistics over its latest >= `min_episodes` episodes at that point (`WinWindow`), and
+    `window_full` (`WinWindow.full`), sorted by seed and steps. What the sweep summaries and the
+    learning curves report."""
     out = []
     for seed in sorted({int(r["seed"]) for r in rows}):
         window = WinWindow(1, min_episodes)
         for r in sorted((r for r in rows if int(r["seed"]) == seed), key=lambda r: r["env_steps"]):
             window.add([{**r, "seed": 0}])
-            out.append({**r, **{k: float(window.rates(k)[0]) for k in EPISODE_KEYS if k in r}})
+            out.append({**r, **{k: float(window.rates(k)[0]) for k in EPISODE_KEYS if k in r},
+                        "window_full": bool(window.full()[0])})
     return out
 
 

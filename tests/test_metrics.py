@@ -51,3 +51,4 @@ def test_the_window_pools_returns_and_serves_the_curves():
     assert np.isnan(got[0]["win_rate"])
     np.testing.assert_allclose([r["win_rate"] for r in got[1:]], [0.0, 0.25, 1.0])
     np.testing.assert_allclose([r["mean_return"] for r in got[1:]], [-1.0, 0.0, 2.0])
+    assert [r["window_full"] for r in got] == [False, False, True, True]
