@@ -231,7 +231,10 @@ def make_brax_env(config: EnvConfig):
     `state.info['rng']`; `pipeline_state` is the `EnvState`. There is no auto-reset inside: brax's
     `AutoResetWrapper` does it. Metrics: win, loss, timeout, damage_dealt, damage_taken.
     """
-    from brax.envs.base import Env, State
+    from marl_cluster.brax_import import import_brax
+
+    base = import_brax("brax.envs.base")
+    Env, State = base.Env, base.State
 
     class BraxClusterEnv(Env):
         def __init__(self):

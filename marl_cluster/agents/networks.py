@@ -199,6 +199,6 @@ class ActorCritic(nn.Module):
 
 def action_distribution():
     """The per-group move distribution over the network's 4 outputs (brax's tanh-Gaussian)."""
-    from brax.training.distribution import NormalTanhDistribution
+    from marl_cluster.brax_import import import_brax
 
-    return NormalTanhDistribution(event_size=2)
+    return import_brax("brax.training.distribution").NormalTanhDistribution(event_size=2)
