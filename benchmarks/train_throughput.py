@@ -37,7 +37,7 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
 
     from benchmarks.common import peak_rss_mb, time_compiled
     from marl_cluster.agents.train import compile_trainer, make_train
-    from marl_cluster.config import default_train_config
+    from marl_cluster.env import default_train_config
 
     decomposition = "independent" if k == 45 else "kmeans"
     cfg = default_train_config(map_name, preset, n_battles=battles, decomposition=decomposition,
@@ -58,7 +58,7 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
 
     median, times = time_compiled(run, repeats)
     return {
-        "map": map_name, "preset": preset, "decomposition": decomposition, "groups": cfg.env.n_groups,
+        "map": map_name, "preset": preset, "decomposition": decomposition, "groups": trainer.env.n_groups,
         "battles": battles, "devices": len(devs), "buffer": buffer, "n_steps": cfg.n_steps,
         "n_epochs": cfg.n_epochs, "decisions_per_update": cfg.steps_per_update,
         "decisions_per_s": cfg.steps_per_update / median, "update_s": median, "update_times_s": times,
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         m, p, k, b, d, buf = args.one.split(",")
         print(json.dumps(measure(m, p, int(k), int(b), int(d), buf, args.repeats)))
         return 0
-    from marl_cluster.agents.networks import PRESETS
+    from marl_cluster.config import PRESETS
     from marl_cluster.config import BUFFER_NAMES
     from marl_cluster.sim.maps import MAPS
 

@@ -1,10 +1,65 @@
-"""Typed, frozen configurations. Each validates itself when built, before anything compiles, and
-raises a ValueError that names the field, the value and what is allowed."""
+"""Typed, frozen configurations, and the names and constants every layer shares.
+
+This module is a leaf: it imports nothing of the package, so the simulator, the environment and
+the trainer all import their vocabulary from here (`Stance`, `Targeting`, `DT`, the network
+`PRESETS`) and nothing here can form an import cycle.
+
+Each config validates what it can on its own when built, before anything compiles, and raises a
+ValueError that names the field, the value and what is allowed. What depends on a map (the map's
+name, whether it can place the armies, `k <= n_allies`, a spawn curriculum needing a
+`spawn_region`) is checked one layer up, by `marl_cluster.env.check_config` (called by
+`ClusterEnv` and so by the trainer) and `marl_cluster.sim.maps.scenario_for`, which also build the
+scenario. Building a config therefore builds nothing: no scenario, no array.
+"""
 
 from __future__ import annotations
 
 import dataclasses
-import functools
+import enum
+
+DT = 1.0 / 16.0  # seconds per world tick (StarCraft II "Faster" runs 16 game ticks a second)
+
+
+class _Named(enum.IntEnum):
+    """An int enum whose members are also known by a lower-case label ('attack_move'), the form
+    configs and JSON hold."""
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+    @classmethod
+    def labels(cls) -> tuple[str, ...]:
+        return tuple(m.label for m in cls)
+
+    @classmethod
+    def parse(cls, value, field: str | None = None):
+        """The member for a label or member; a ValueError naming `field` and the labels otherwise."""
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str) and value.upper() in cls.__members__ and value == value.lower():
+            return cls[value.upper()]
+        raise ValueError(f"{field or cls.__name__} must be one of {list(cls.labels())}, got {value!r}")
+
+
+class Stance(_Named):
+    """How a unit follows its order point. The values are what the simulator's `Orders.stance`
+    arrays hold."""
+
+    MOVE = 0  # walk to the target while the weapon cools down; fire when ready and in range
+    ATTACK_MOVE = 1  # walk to the target, but stop when an enemy is in range and chase what is near
+    HOLD = 2  # never move; fire at whatever comes into range
+
+
+# the stances a group policy's members may be given (EnvConfig.stance); HOLD would never move
+GROUP_STANCES = (Stance.MOVE, Stance.ATTACK_MOVE)
+
+
+class Targeting(_Named):
+    """Which enemy in range a unit fires at."""
+
+    CLOSEST = 0  # the nearest one
+    WEAKEST = 1  # the one with the least health + shield, ties by distance
 
 
 def check_int(cls: str, field: str, value, lo: int | None = 1, hi: int | None = None) -> None:
@@ -44,51 +99,113 @@ def check_choice(cls: str, field: str, value, allowed) -> None:
         raise ValueError(f"{cls}.{field} must be one of {sorted(allowed)}, got {value!r}")
 
 
+
+# --------------------------------------------------------------------------------------- network
+@dataclasses.dataclass(frozen=True)
+class NetConfig:
+    """Widths of the actor-critic (`agents.networks.ActorCritic`). `norm`: 'batch' (Table 1),
+    'layer' or 'none'. `resolution` is the image size the preset is built for; a `TrainConfig`'s
+    environment renders at it unless `EnvConfig.resolution` says otherwise."""
+
+    resolution: int
+    conv: tuple[tuple[int, int, int], ...]  # (features, kernel, stride) per conv layer
+    pool: tuple[bool, ...]  # 2x2 average pool after each conv layer
+    conv_norm: tuple[bool, ...]  # normalisation after each conv layer
+    pre: tuple[int, ...]  # dense widths before the Bi-LSTM
+    pre_norm: tuple[bool, ...]
+    lstm: int  # hidden size of each direction
+    post: tuple[int, ...]  # dense widths after the Bi-LSTM
+    post_norm: tuple[bool, ...]
+    critic: tuple[int, ...]  # widths of the centralised value MLP
+    norm: str = "layer"
+
+
+# `paper` is the paper's Table 1 (84 x 84 images, BatchNorm where the table has it). `fast` is
+# sized for a CPU: 32 x 32 images, smaller widths, LayerNorm, and convolutions whose kernel equals
+# their stride, which `networks.PatchConv` runs as a reshape and one matrix product (XLA's CPU
+# convolutions and their gradients are slow for images this small; docs/performance.md has the
+# timings). `smoke` is tiny, for tests.
+PRESETS: dict[str, NetConfig] = {
+    "paper": NetConfig(
+        resolution=84,
+        conv=((16, 4, 1), (16, 3, 1), (16, 3, 1)),
+        pool=(True, True, False),
+        conv_norm=(False, False, True),
+        pre=(600, 300),
+        pre_norm=(True, False),
+        lstm=300,
+        post=(300, 150, 150),
+        post_norm=(True, True, True),
+        critic=(300, 150),
+        norm="batch",
+    ),
+    "fast": NetConfig(
+        resolution=32,
+        conv=((16, 4, 4), (32, 2, 2)),
+        pool=(False, False),
+        conv_norm=(False, False),
+        pre=(128,),
+        pre_norm=(True,),
+        lstm=64,
+        post=(64,),
+        post_norm=(False,),
+        critic=(128, 64),
+        norm="layer",
+    ),
+    "smoke": NetConfig(
+        resolution=16,
+        conv=((8, 4, 4),),
+        pool=(False,),
+        conv_norm=(False,),
+        pre=(32,),
+        pre_norm=(False,),
+        lstm=16,
+        post=(16,),
+        post_norm=(False,),
+        critic=(32,),
+        norm="layer",
+    ),
+}
+PRESET_NAMES = tuple(PRESETS)
+
+
+# --------------------------------------------------------------------------------------- sim
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """What to simulate: the map, how many battles side by side, the armies, the decision length.
 
-    `n_allies` / `n_enemies` None take the map's defaults.
+    `n_allies` / `n_enemies` None take the map's defaults. The map's name and whether it can place
+    the armies are checked where the scenario is built (`sim.maps.scenario_for`, `env.check_config`).
     """
 
     map: str = "hill"
     n_battles: int = 1024
     n_allies: int | None = None
     n_enemies: int | None = None
-    frame_skip: int = 8
-    ally_targeting: str = "closest"
-    enemy_targeting: str = "closest"
+    frame_skip: int = 8  # world ticks per decision
+    ally_targeting: str = Targeting.CLOSEST.label  # a `Targeting` label
+    enemy_targeting: str = Targeting.CLOSEST.label
 
     def __post_init__(self):
-        from marl_cluster.sim.maps import MAPS
-
-        check_choice("SimConfig", "map", self.map, MAPS)
-        check_int("SimConfig", "n_battles", self.n_battles)
+        c = "SimConfig"
+        if not isinstance(self.map, str) or not self.map:
+            raise ValueError(f"{c}.map must be a map name, got {self.map!r}")
+        check_int(c, "n_battles", self.n_battles)
         if self.n_allies is not None:
-            check_int("SimConfig", "n_allies", self.n_allies)
+            check_int(c, "n_allies", self.n_allies)
         if self.n_enemies is not None:
-            check_int("SimConfig", "n_enemies", self.n_enemies)
-        check_int("SimConfig", "frame_skip", self.frame_skip)
-        check_choice("SimConfig", "ally_targeting", self.ally_targeting, ("closest", "weakest"))
-        check_choice("SimConfig", "enemy_targeting", self.enemy_targeting, ("closest", "weakest"))
-        _ = self.scenario  # raises if the map cannot place the requested armies
-
-    @functools.cached_property
-    def scenario(self):
-        """The validated `Scenario` for this configuration."""
-        from marl_cluster.sim.maps import make_scenario
-
-        return make_scenario(
-            self.map,
-            self.n_allies,
-            self.n_enemies,
-            ally_targeting=self.ally_targeting,
-            enemy_targeting=self.enemy_targeting,
-        )
+            check_int(c, "n_enemies", self.n_enemies)
+        check_int(c, "frame_skip", self.frame_skip)
+        Targeting.parse(self.ally_targeting, f"{c}.ally_targeting")
+        Targeting.parse(self.enemy_targeting, f"{c}.enemy_targeting")
 
 
+# --------------------------------------------------------------------------------------- env
 DECOMPOSITIONS = ("kmeans", "independent", "grid")
-STANCE_NAMES = ("move", "attack_move")
+STANCE_NAMES = tuple(s.label for s in GROUP_STANCES)
+# the image size of an environment used on its own (EnvConfig.resolution None, no TrainConfig);
+# a TrainConfig's environment takes its preset's instead
+DEFAULT_RESOLUTION = 32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,34 +214,37 @@ class EnvConfig:
 
     One decision = cluster the living allies into groups -> observe -> each group gets a 2-D move
     in [-1, 1]^2 -> every member walks to `center + action_scale * action` for `sim.frame_skip`
-    world ticks. `decomposition='independent'` makes every ally its own group (k = n_allies).
+    world ticks. `decomposition='independent'` makes every ally its own group (k = n_allies,
+    `ClusterEnv.n_groups`).
     """
 
     sim: SimConfig = SimConfig()
     decomposition: str = "kmeans"
-    k: int = 4
+    k: int = 4  # groups per battle (ignored by 'independent'); at most the army's size
     kmeans_iters: int = 10
     # k-means++ seedings of a cold start (each episode's first clustering), best inertia kept;
     # warm starts track the groups from there. 1 is cheapest: the spawn block is regular.
     kmeans_inits: int = 1
-    resolution: int = 32  # square observation images, R x R (the paper: 84)
+    # square observation images, R x R (the paper: 84). None: the preset's `NetConfig.resolution`
+    # when trained (`TrainConfig.resolved_env`), DEFAULT_RESOLUTION when the env is used alone
+    resolution: int | None = None
     action_scale: float = 8.0  # the paper's "constant coefficient" c, in cells
     terrain_channel: bool = False  # add impassable terrain as a third global channel
-    # how members follow the group target (see sim.types). attack_move: stop to fight what is in
-    # range, chase what comes within 9 cells. With "move" a group sent at the enemy walks into it
-    # between shots: hill's reference strategy as a group policy then loses 95 % of its episodes
-    # instead of winning 98 % (README, "Training"), and PPO on hill only learns to avoid the fight.
-    stance: str = "attack_move"
+    # how members follow the group target, a label of GROUP_STANCES (see config.Stance).
+    # attack_move: stop to fight what is in range, chase what comes within reach. With "move" a
+    # group sent at the enemy walks into it between shots, so a group policy that wins with
+    # attack_move loses with it, and PPO on hill only learns to avoid the fight (docs/training.md).
+    stance: str = Stance.ATTACK_MOVE.label
     win_bonus: float = 1.0
     loss_penalty: float = 1.0
     timeout_penalty: float = 0.5
     # potential-based reward for closing in on the enemy (env.ClusterEnv.potential); 0 turns it off.
     # Without it a random policy on hill never comes within range of the holding enemy, so every
-    # episode times out with zero damage and PPO has nothing to learn from (measured: 60 updates).
+    # episode times out with zero damage and PPO has nothing to learn from.
     approach_shaping: float = 1.0
     # a curriculum of starting states: the chance that a training episode starts with the allied
-    # block anywhere in the map's `spawn_region` instead of its usual place. Evaluation always uses
-    # the usual start (EnvParams.spawn_spread = 0).
+    # block anywhere in the map's `spawn_region` instead of its usual place (the map must have
+    # one). Evaluation always uses the usual start (EnvParams.spawn_spread = 0).
     spawn_spread: float = 0.0
 
     def __post_init__(self):
@@ -132,47 +252,48 @@ class EnvConfig:
         if not isinstance(self.sim, SimConfig):
             raise ValueError(f"{c}.sim must be a SimConfig, got {type(self.sim).__name__}")
         check_choice(c, "decomposition", self.decomposition, DECOMPOSITIONS)
-        n_allies = self.sim.scenario.n_allies
         if self.decomposition != "independent":
-            check_int(c, "k", self.k, 1, n_allies)
+            check_int(c, "k", self.k, 1)  # the upper bound, the army's size, needs the map
         check_int(c, "kmeans_iters", self.kmeans_iters, 1)
         check_int(c, "kmeans_inits", self.kmeans_inits, 1)
-        check_int(c, "resolution", self.resolution, 8, 512)
+        if self.resolution is not None:
+            check_int(c, "resolution", self.resolution, 8, 512)
         check_float(c, "action_scale", self.action_scale, 0.0, lo_open=True)
+        if not isinstance(self.terrain_channel, bool):
+            raise ValueError(f"{c}.terrain_channel must be true or false, got {self.terrain_channel!r}")
         check_choice(c, "stance", self.stance, STANCE_NAMES)
         for f in ("win_bonus", "loss_penalty", "timeout_penalty", "approach_shaping"):
             check_float(c, f, getattr(self, f), 0.0)
         check_float(c, "spawn_spread", self.spawn_spread, 0.0, 1.0)
-        if self.spawn_spread > 0:
-            from marl_cluster.sim.maps import MAPS
-
-            if MAPS[self.sim.map].spawn_region is None:
-                with_region = sorted(m for m, spec in MAPS.items() if spec.spawn_region is not None)
-                raise ValueError(
-                    f"{c}.spawn_spread={self.spawn_spread} needs a map with a spawn_region; "
-                    f"map {self.sim.map!r} has none (maps with one: {with_region})"
-                )
 
     @property
-    def n_groups(self) -> int:
-        """Groups per battle: k, or one per ally for the independent decomposition."""
-        return self.sim.scenario.n_allies if self.decomposition == "independent" else self.k
+    def image_resolution(self) -> int:
+        """R of the R x R images this environment renders."""
+        return DEFAULT_RESOLUTION if self.resolution is None else self.resolution
+
+    @property
+    def group_stance(self) -> Stance:
+        """The `Stance` every group member is ordered with."""
+        return Stance.parse(self.stance)
 
 
-PRESET_NAMES = ("paper", "fast", "smoke")
+# --------------------------------------------------------------------------------------- train
 TRAIN_BATTLES = 256  # default battles side by side for training (SimConfig's 1024 is for the env alone)
 BUFFER_NAMES = ("images", "units")
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """PPO on the decision-level environment. `env.resolution` must match the preset's."""
+    """PPO on the decision-level environment.
+
+    The network is `PRESETS[preset]`; the environment renders at the preset's resolution unless
+    `env.resolution` sets one (`resolved_env` is the environment the trainer builds).
+    """
 
     env: EnvConfig = EnvConfig()
     preset: str = "fast"
     n_steps: int = 16  # decisions per battle per rollout
-    # environment decisions (battles x decisions) to train for; at ~2,000 decisions/s on 2 cores, 25 min
-    total_steps: int = 3_000_000
+    total_steps: int = 3_000_000  # environment decisions (battles x decisions) to train for
     n_epochs: int = 4
     n_minibatches: int = 4
     lr: float = 3e-4
@@ -190,18 +311,15 @@ class TrainConfig:
 
     def __post_init__(self):
         c = "TrainConfig"
+        if not isinstance(self.env, EnvConfig):
+            raise ValueError(f"{c}.env must be an EnvConfig, got {type(self.env).__name__}")
         check_choice(c, "preset", self.preset, PRESET_NAMES)
         check_choice(c, "buffer", self.buffer, BUFFER_NAMES)
-        from marl_cluster.agents.networks import PRESETS
-
-        want = PRESETS[self.preset].resolution
-        if self.env.resolution != want:
-            raise ValueError(
-                f"{c}.env.resolution must be {want} for preset {self.preset!r}, got {self.env.resolution}"
-            )
         for f in ("n_steps", "total_steps", "n_epochs", "n_minibatches", "updates_per_chunk", "n_seeds"):
             check_int(c, f, getattr(self, f))
         check_int(c, "seed", self.seed, 0)
+        if not isinstance(self.anneal_lr, bool):
+            raise ValueError(f"{c}.anneal_lr must be true or false, got {self.anneal_lr!r}")
         check_float(c, "lr", self.lr, 0.0, lo_open=True)
         check_float(c, "gamma", self.gamma, 0.0, 1.0)
         check_float(c, "gae_lambda", self.gae_lambda, 0.0, 1.0)
@@ -220,6 +338,18 @@ class TrainConfig:
             )
 
     @property
+    def net(self) -> NetConfig:
+        """The actor-critic's widths: the preset's."""
+        return PRESETS[self.preset]
+
+    @property
+    def resolved_env(self) -> EnvConfig:
+        """`env` with its image resolution filled in from the preset where it sets none."""
+        if self.env.resolution is not None:
+            return self.env
+        return dataclasses.replace(self.env, resolution=self.net.resolution)
+
+    @property
     def steps_per_update(self) -> int:
         """Environment decisions per PPO update (battles x rollout length)."""
         return self.env.sim.n_battles * self.n_steps
@@ -233,61 +363,91 @@ class TrainConfig:
         return -(-self.n_updates // self.updates_per_chunk)
 
 
-def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwargs) -> TrainConfig:
-    """A `TrainConfig` with the preset's image resolution filled in."""
-    from marl_cluster.agents.networks import PRESETS
-
-    check_choice("TrainConfig", "preset", preset, PRESETS)
-    from marl_cluster.sim.maps import MAPS
-
-    check_choice("SimConfig", "map", map_name, MAPS)
-    # the map's spawn curriculum for training, unless the caller sets one
-    env_kwargs.setdefault("spawn_spread", MAPS[map_name].train_spawn_spread)
-    sim_kwargs = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in SimConfig.__dataclass_fields__}
-    # 256 battles: at 2,200 decisions/s an update takes ~2 s, so PPO gets ~30 updates a minute
-    sim_kwargs.setdefault("n_battles", TRAIN_BATTLES)
-    env = EnvConfig(sim=SimConfig(map=map_name, **sim_kwargs), resolution=PRESETS[preset].resolution, **env_kwargs)
-    return TrainConfig(env=env, preset=preset)
-
-
+# --------------------------------------------------------------------------------------- JSON
 def config_to_dict(cfg) -> dict:
     """A (nested) config as plain JSON-able data."""
     return dataclasses.asdict(cfg)
 
 
+def _fields_of(cls, d, where: str) -> dict:
+    if not isinstance(d, dict):
+        raise ValueError(f"{where} must be a mapping of {cls.__name__} fields, got {type(d).__name__}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise ValueError(f"{where} has unknown field(s) {unknown}; {cls.__name__} fields: {sorted(known)}")
+    return dict(d)
+
+
+def _tuples(value):
+    """JSON lists back to the tuples the frozen configs hold."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
 def train_config_from_dict(d: dict) -> TrainConfig:
-    """Inverse of `config_to_dict` for a `TrainConfig`."""
-    env = dict(d["env"])
-    env["sim"] = SimConfig(**env["sim"])
-    return TrainConfig(**{**d, "env": EnvConfig(**env)})
+    """Inverse of `config_to_dict` for a `TrainConfig`. Fields absent from `d` (an older run's
+    config.json) take today's defaults; unknown fields raise a ValueError naming them.
+
+    Older config.json files stored the preset's image resolution as `env.resolution`; a value
+    equal to the preset's reads back as None (the preset's), so it compares equal to a new one.
+    """
+    top = _fields_of(TrainConfig, d, "config")
+    env = _fields_of(EnvConfig, top.get("env", {}), "config 'env'")
+    sim = _fields_of(SimConfig, env.get("sim", {}), "config 'env.sim'")
+    env["sim"] = SimConfig(**sim)
+    preset = top.get("preset", TrainConfig.preset)
+    if preset in PRESETS and env.get("resolution") == PRESETS[preset].resolution:
+        env["resolution"] = None
+    return TrainConfig(**{**top, "env": EnvConfig(**env)})
 
 
-def override(cfg, dotted: str, text: str):
+# --------------------------------------------------------------------------------------- override
+_BOOL = {"true": True, "1": True, "false": False, "0": False}
+
+
+def _parse(path: str, type_text: str, text: str):
+    """`text` parsed to the field type `type_text` (the annotation as written, e.g. 'int | None')."""
+    kinds = [t.strip() for t in type_text.split("|")]
+    if "None" in kinds and text in ("None", "none", "null"):
+        return None
+    kind = next((k for k in kinds if k != "None"), "str")
+    if kind == "bool":
+        if text.lower() not in _BOOL:
+            raise ValueError(f"{path} must be true or false, got {text!r}")
+        return _BOOL[text.lower()]
+    if kind == "int":
+        try:
+            return int(text)
+        except ValueError:
+            none = " or None" if "None" in kinds else ""
+            raise ValueError(f"{path} must be an integer{none}, got {text!r}") from None
+    if kind == "float":
+        try:
+            return float(text)
+        except ValueError:
+            raise ValueError(f"{path} must be a number, got {text!r}") from None
+    return text
+
+
+def override(cfg, dotted: str, text: str, _prefix: str = ""):
     """`cfg` with the field at `dotted` (e.g. 'env.k', 'lr', 'env.sim.n_battles') set from `text`,
-    parsed to the field's current type; a clear error for an unknown field."""
+    parsed to the field's declared type ('None' sets an optional field to None). The new config
+    validates itself; an unknown field, a dotted path into a non-section or an unparsable value
+    raises a ValueError naming the path."""
     head, _, rest = dotted.partition(".")
+    name = type(cfg).__name__
+    path = f"{_prefix}{head}"
     fields = {f.name: f for f in dataclasses.fields(cfg)}
     if head not in fields:
-        raise ValueError(f"{type(cfg).__name__} has no field {head!r}; fields: {sorted(fields)}")
+        raise ValueError(f"{name} has no field {head!r} (in {_prefix + dotted!r}); fields: {sorted(fields)}")
     current = getattr(cfg, head)
     if rest:
         if not dataclasses.is_dataclass(current):
-            raise ValueError(f"{type(cfg).__name__}.{head} is not a config section, so {dotted!r} is invalid")
-        return dataclasses.replace(cfg, **{head: override(current, rest, text)})
-    if isinstance(current, bool):
-        if text.lower() not in ("true", "false", "1", "0"):
-            raise ValueError(f"{head} must be true or false, got {text!r}")
-        value = text.lower() in ("true", "1")
-    elif isinstance(current, int) or (current is None and text.lstrip("-").isdigit()):
-        try:
-            value = int(text)
-        except ValueError:
-            raise ValueError(f"{head} must be an integer, got {text!r}") from None
-    elif isinstance(current, float):
-        try:
-            value = float(text)
-        except ValueError:
-            raise ValueError(f"{head} must be a number, got {text!r}") from None
-    else:
-        value = None if text == "None" else text
-    return dataclasses.replace(cfg, **{head: value})
+            raise ValueError(f"{name}.{head} is not a config section, so {_prefix + dotted!r} is invalid")
+        return dataclasses.replace(cfg, **{head: override(current, rest, text, f"{path}.")})
+    if dataclasses.is_dataclass(current):
+        sub = sorted(f.name for f in dataclasses.fields(current))
+        raise ValueError(f"{path} is a config section; set one of its fields ({path}.FIELD), one of {sub}")
+    # the annotation as written (this module postpones annotations, so it is a string)
+    return dataclasses.replace(cfg, **{head: _parse(path, str(fields[head].type), text)})
+

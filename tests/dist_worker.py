@@ -28,7 +28,7 @@ def main(argv: list[str]) -> int:
     import numpy as np
 
     from marl_cluster.agents.train import compile_trainer, make_train
-    from marl_cluster.config import default_train_config
+    from marl_cluster.env import default_train_config
 
     cfg = default_train_config("skirmish", "smoke", n_battles=8)
     cfg = dataclasses.replace(cfg, n_steps=4, n_minibatches=2, n_epochs=2, total_steps=8 * 4 * 3, seed=3)

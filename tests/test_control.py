@@ -10,6 +10,7 @@ import pytest
 from marl_cluster.config import EnvConfig, SimConfig
 from marl_cluster.control import decompose, execute, observe
 from marl_cluster.control.decompose import Groups
+from marl_cluster.env import ClusterEnv, check_config
 from marl_cluster.sim.types import MOVE
 
 
@@ -99,14 +100,14 @@ def test_actions_move_groups_where_they_should():
 )
 def test_bad_env_config_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
-        EnvConfig(sim=SimConfig(map="hill"), **kwargs)
+        check_config(EnvConfig(sim=SimConfig(map="hill"), **kwargs))
 
 
 def test_spawn_spread_needs_a_map_with_a_spawn_region():
     with pytest.raises(ValueError, match="spawn_spread.*'flat' has none"):
-        EnvConfig(sim=SimConfig(map="flat"), spawn_spread=0.5)
+        check_config(EnvConfig(sim=SimConfig(map="flat"), spawn_spread=0.5))
 
 
 def test_independent_ignores_k_and_uses_the_army():
     cfg = EnvConfig(decomposition="independent", k=999)
-    assert cfg.n_groups == 45
+    assert ClusterEnv(cfg).n_groups == 45

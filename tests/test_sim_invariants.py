@@ -217,12 +217,12 @@ def test_spawn_region_that_does_not_fit_is_refused():
 )
 def test_bad_config_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
-        SimConfig(**kwargs)
+        maps.scenario_for(SimConfig(**kwargs))
 
 
 def test_too_many_units_for_the_map():
     with pytest.raises(ValueError, match="cannot place 400 units"):
-        SimConfig(map="hill", n_allies=400)
+        maps.scenario_for(SimConfig(map="hill", n_allies=400))
     with pytest.raises(ValueError, match="unknown"):
         maps.get_map("moon")
 

@@ -10,85 +10,24 @@ outputs plus an MLP over every unit's position and health.
 Masking: the Bi-LSTM skips dead or empty groups (their step leaves the carry unchanged), and
 pooled and output values ignore them, so a dead group's input changes nothing else.
 
-Presets (`PRESETS`): `paper` is Table 1 (84 x 84 images, BatchNorm where the table has it);
-`fast` is the CPU-sized default (32 x 32, smaller widths, LayerNorm, and convolutions whose kernel
-equals their stride, which run as a reshape and one matrix product); `smoke` is tiny, for tests.
-
-Why `fast` uses patch convolutions: XLA's CPU convolutions, and above all their gradients, are
-slow for these small images. Measured at 256 battles x 4 groups, 32 x 32 x 3 images (2-core CPU):
-two convolutions (16 4x4/2, 16 3x3/2) took 144 ms per gradient of the whole actor-critic; a
-16 4x4/4 then 32 2x2/2 encoder took 20 ms as `nn.Conv` and 12 ms as a matrix product.
+The widths come from a `config.NetConfig`; the presets (`config.PRESETS`, re-exported here) are
+`paper` (Table 1: 84 x 84 images, BatchNorm where the table has it), `fast` (CPU-sized: 32 x 32,
+smaller widths, LayerNorm) and `smoke` (tiny, for tests). `fast` uses convolutions whose kernel
+equals their stride, which `PatchConv` runs as a reshape and one matrix product, because XLA's CPU
+convolutions, and above all their gradients, are slow for images this small
+(docs/performance.md).
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from marl_cluster.config import PRESETS, NetConfig
 from marl_cluster.control.observe import Observation
 
-
-@dataclasses.dataclass(frozen=True)
-class NetConfig:
-    """Widths of the actor-critic. `norm`: 'batch' (Table 1), 'layer' or 'none'."""
-
-    resolution: int
-    conv: tuple[tuple[int, int, int], ...]  # (features, kernel, stride) per conv layer
-    pool: tuple[bool, ...]  # 2x2 average pool after each conv layer
-    conv_norm: tuple[bool, ...]  # normalisation after each conv layer
-    pre: tuple[int, ...]  # dense widths before the Bi-LSTM
-    pre_norm: tuple[bool, ...]
-    lstm: int  # hidden size of each direction
-    post: tuple[int, ...]  # dense widths after the Bi-LSTM
-    post_norm: tuple[bool, ...]
-    critic: tuple[int, ...]  # widths of the centralised value MLP
-    norm: str = "layer"
-
-
-PRESETS: dict[str, NetConfig] = {
-    "paper": NetConfig(
-        resolution=84,
-        conv=((16, 4, 1), (16, 3, 1), (16, 3, 1)),
-        pool=(True, True, False),
-        conv_norm=(False, False, True),
-        pre=(600, 300),
-        pre_norm=(True, False),
-        lstm=300,
-        post=(300, 150, 150),
-        post_norm=(True, True, True),
-        critic=(300, 150),
-        norm="batch",
-    ),
-    "fast": NetConfig(
-        resolution=32,
-        conv=((16, 4, 4), (32, 2, 2)),
-        pool=(False, False),
-        conv_norm=(False, False),
-        pre=(128,),
-        pre_norm=(True,),
-        lstm=64,
-        post=(64,),
-        post_norm=(False,),
-        critic=(128, 64),
-        norm="layer",
-    ),
-    "smoke": NetConfig(
-        resolution=16,
-        conv=((8, 4, 4),),
-        pool=(False,),
-        conv_norm=(False,),
-        pre=(32,),
-        pre_norm=(False,),
-        lstm=16,
-        post=(16,),
-        post_norm=(False,),
-        critic=(32,),
-        norm="layer",
-    ),
-}
+__all__ = ["PRESETS", "NetConfig", "PatchConv", "ActorCritic", "action_distribution"]
 
 
 class _Norm(nn.Module):

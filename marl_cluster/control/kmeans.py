@@ -109,7 +109,7 @@ def _sample(w, u):
     of positive weight.
 
     Two levels, blocks of about sqrt(N): a cumulative sum over all N is the slow part of k-means++ on
-    XLA CPU; two short ones made plain k-means++ (k=16, 1024 battles of 450 points) 61 -> 22 ms.
+    XLA CPU, and two short ones are much cheaper (docs/performance.md).
     """
     n = w.shape[0]
     bs = int(np.ceil(np.sqrt(n)))
@@ -173,8 +173,8 @@ def _assign(px, py, m, cx, cy):
     """
     k, n = cx.shape[0], px.shape[0]
     # A running minimum over the k centers (unrolled, k is static) never builds the [k, N] distance
-    # plane; measured 1.3x (N=450, k=16) to 25x (k=45) faster on XLA CPU than argmin over [k, N]
-    # or a min + equality reduction over it. Strict `<` keeps the first index among equal minima.
+    # plane, and XLA CPU vectorises it where it does not an argmin over [k, N] or a min + equality
+    # reduction over it (docs/performance.md). Strict `<` keeps the first index among equal minima.
     dmin = (px - cx[0]) ** 2 + (py - cy[0]) ** 2
     labels = jnp.zeros(n, jnp.int32)
     for j in range(1, k):

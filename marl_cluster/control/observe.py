@@ -78,8 +78,7 @@ def observe(
     na = n_allies
     n_groups = groups.centers.shape[0]
     # allies splat into their group's image and the allies channel, enemies only into theirs:
-    # two small products instead of one of all units into G + 2 images: half the time (measured
-    # 31.6 -> 16.1 ms for 256 battles on one core)
+    # two small products instead of one of all units into G + 2 images, which does half the work
     member = groups.labels[:, None] == jnp.arange(n_groups)[None, :]
     w_allies = jnp.concatenate([member.astype(jnp.float32), jnp.ones((na, 1), jnp.float32)], axis=1)
     allies = splat(wy[:na], wx[:na], w_allies * frac[:na, None])  # [G + 1, R, R]

@@ -15,13 +15,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from marl_cluster.config import DT, SimConfig, Stance, Targeting
 from marl_cluster.sim import physics, terrain
 from marl_cluster.sim.formations import Arc, Block, Formation, min_gap
-from marl_cluster.sim.types import ATTACK_MOVE, HOLD, MOVE, RUNNING, BattleState, Orders, SimParams
+from marl_cluster.sim.types import RUNNING, BattleState, Orders, SimParams
 from marl_cluster.sim.units import unit_arrays, unit_type
 
 ACQUIRE_RANGE = 9.0  # attack-moving units chase enemies this close, edge to edge
-STANCES = {"move": MOVE, "attack_move": ATTACK_MOVE, "hold": HOLD}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +33,7 @@ class Squad:
     """
 
     formation: Formation
-    stance: str = "attack_move"
+    stance: Stance | str = Stance.ATTACK_MOVE  # a `config.Stance` or its label ('hold')
     goal: tuple[float, float] | None = None
     share: float = 1.0
 
@@ -75,12 +75,12 @@ FLAT = MapSpec(
         # other closes; a 45-strong arc still wraps and beats an army that charges its centre
         Squad(
             Arc(center=(14.0, 32.0), radius=28.0, start_deg=-75, end_deg=75, rows=2),
-            "attack_move",
+            Stance.ATTACK_MOVE,
             (12.0, 32.0),
         ),
     ),
     n_enemies=45,
-    # a wing-by-wing win against an equal arc is two line fights in a row and takes about 70 s
+    # a wing-by-wing win against an equal arc is two line fights in a row, which 60 s cuts short
     time_limit_s=90.0,
     description="open ground; the enemy advances in a concave arc that wraps round the allied block",
 )
@@ -91,15 +91,15 @@ HILL = MapSpec(
     allies=Block(center=(12.0, 24.0), cols=5),
     # the concave is centred inside the passage, so the first ally to come within range there is in
     # range of the whole front rank at once; the ridge's ends stay open for two flanking routes
-    squads=(Squad(Arc(center=(32.0, 24.0), radius=7.0, start_deg=-52, end_deg=52, rows=6), "hold"),),
+    squads=(Squad(Arc(center=(32.0, 24.0), radius=7.0, start_deg=-52, end_deg=52, rows=6), Stance.HOLD),),
     n_enemies=48,
     terrain=((30.0, 8.0, 34.0, 22.6), (30.0, 25.4, 34.0, 40.0)),
-    # crowds no longer compress: the three-group win now takes ~65 s on average, 60 s timed it out
+    # long enough for a three-group win through the passage, which does not fit in 60 s
     time_limit_s=90.0,
     # anywhere on the allies' side of the ridge, including in front of either end of it
     spawn_region=(6.0, 9.0, 24.0, 39.0),
-    # with it PPO solves hill in ~800k decisions; from the usual spawn alone it mostly learns to
-    # stay out of the concave's reach (README, "Training")
+    # from the usual spawn alone PPO mostly learns to stay out of the concave's reach; starting
+    # half the episodes elsewhere lets it find the flanking routes (docs/training.md)
     train_spawn_spread=0.5,
     description="a ridge with one narrow passage; the enemy holds a concave round the passage exit",
 )
@@ -109,8 +109,8 @@ DEFENSE = MapSpec(
     size=(64.0, 64.0),
     allies=Block(center=(32.0, 14.0), cols=5),
     squads=(
-        Squad(Block(center=(10.0, 53.0), cols=4), "attack_move", (32.0, 10.0)),
-        Squad(Block(center=(54.0, 53.0), cols=4), "attack_move", (32.0, 10.0)),
+        Squad(Block(center=(10.0, 53.0), cols=4), Stance.ATTACK_MOVE, (32.0, 10.0)),
+        Squad(Block(center=(54.0, 53.0), cols=4), Stance.ATTACK_MOVE, (32.0, 10.0)),
     ),
     # 38: two line fights sized to the lanes win clearly; an army caught between the lanes still loses
     n_enemies=38,
@@ -127,7 +127,7 @@ SKIRMISH = MapSpec(
     name="skirmish",
     size=(32.0, 32.0),
     allies=Block(center=(9.0, 16.0), cols=2),
-    squads=(Squad(Block(center=(20.0, 16.0), cols=1), "hold"),),
+    squads=(Squad(Block(center=(20.0, 16.0), cols=1), Stance.HOLD),),
     n_allies=6,
     n_enemies=3,
     time_limit_s=20.0,
@@ -178,6 +178,15 @@ class Scenario:
         return int(self.spawn.squad_slots.shape[1])
 
 
+def scenario_for(sim: SimConfig) -> Scenario:
+    """The validated `Scenario` of a `SimConfig`: its map must be known and able to place the
+    armies. Raises ValueError naming the field, the value and what is allowed."""
+    if sim.map not in MAPS:
+        raise ValueError(f"SimConfig.map must be one of {sorted(MAPS)}, got {sim.map!r}")
+    return make_scenario(sim.map, sim.n_allies, sim.n_enemies,
+                         ally_targeting=sim.ally_targeting, enemy_targeting=sim.enemy_targeting)
+
+
 def _check_positive_int(field: str, value) -> int:
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
         raise ValueError(f"{field} must be a positive integer, got {value!r}")
@@ -189,16 +198,18 @@ def make_scenario(
     n_allies: int | None = None,
     n_enemies: int | None = None,
     *,
-    ally_targeting: str = "closest",
-    enemy_targeting: str = "closest",
+    ally_targeting: Targeting | str = Targeting.CLOSEST,
+    enemy_targeting: Targeting | str = Targeting.CLOSEST,
 ) -> Scenario:
-    """Build and validate a scenario. Raises ValueError naming the field on bad input."""
+    """Build and validate a scenario for a map (a name or a `MapSpec`). Raises ValueError naming
+    the field on bad input; `scenario_for` does the same for a `SimConfig`."""
     spec = get_map(map_name) if isinstance(map_name, str) else map_name
     na = _check_positive_int("n_allies", spec.n_allies if n_allies is None else n_allies)
     ne = _check_positive_int("n_enemies", spec.n_enemies if n_enemies is None else n_enemies)
-    for field, rule in (("ally_targeting", ally_targeting), ("enemy_targeting", enemy_targeting)):
-        if rule not in ("closest", "weakest"):
-            raise ValueError(f"{field} must be 'closest' or 'weakest', got {rule!r}")
+    ally_targeting = Targeting.parse(ally_targeting, "ally_targeting")
+    enemy_targeting = Targeting.parse(enemy_targeting, "enemy_targeting")
+    for s in spec.squads:
+        Stance.parse(s.stance, f"map {spec.name!r}: squad stance")
     ut = unit_type(spec.unit)
     rects = np.asarray(spec.terrain, np.float32).reshape(-1, 4)
     for r in rects:
@@ -235,7 +246,6 @@ def make_scenario(
         split = np.asarray(spec.split, np.float32)
     goals = np.asarray([s.goal if s.goal is not None else (np.nan, np.nan) for s in spec.squads], np.float32)
     objective = np.asarray(spec.objective if spec.objective else (0.0, 0.0, 0.0), np.float32)
-    dt = 1.0 / 16.0
     units = unit_arrays((spec.unit,) * (na + ne))
     params = SimParams(
         units=units,
@@ -243,9 +253,9 @@ def make_scenario(
         terrain=jnp.asarray(rects),
         size=jnp.asarray(spec.size, jnp.float32),
         objective=jnp.asarray(objective),
-        dt=dt,
-        capture_ticks=int(round(spec.capture_s / dt)),
-        time_limit=int(round(spec.time_limit_s / dt)),
+        dt=DT,
+        capture_ticks=int(round(spec.capture_s / DT)),
+        time_limit=int(round(spec.time_limit_s / DT)),
         n_allies=na,
         ally_targeting=ally_targeting,
         enemy_targeting=enemy_targeting,
@@ -253,7 +263,7 @@ def make_scenario(
     spawn = Spawn(
         ally_slots=jnp.asarray(ally_slots),
         squad_slots=jnp.asarray(squad_slots),
-        squad_stance=jnp.asarray([STANCES[s.stance] for s in spec.squads], jnp.int32),
+        squad_stance=jnp.asarray([Stance.parse(s.stance) for s in spec.squads], jnp.int32),
         squad_goal=jnp.asarray(goals),
         squad_count=jnp.asarray(counts),
         split=jnp.asarray(split),
@@ -329,7 +339,7 @@ def reset(key: jax.Array, scenario: Scenario, spread=0.0) -> BattleState:
     pos = jnp.concatenate([sp.ally_slots + shift[0], enemy_pos]) + wiggle
     goal = sp.squad_goal[squad]
     enemy_goal = jnp.where(jnp.isnan(goal), enemy_pos, goal)
-    stance = jnp.concatenate([jnp.full(na, MOVE, jnp.int32), sp.squad_stance[squad]])
+    stance = jnp.concatenate([jnp.full(na, Stance.MOVE, jnp.int32), sp.squad_stance[squad]])
     target = jnp.concatenate([pos[:na], enemy_goal])
     u = scenario.params.units
     return BattleState(

@@ -13,20 +13,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
+from marl_cluster.config import Stance, Targeting
 from marl_cluster.sim import terrain
-from marl_cluster.sim.types import (
-    ATTACK_MOVE,
-    HOLD,
-    LOSS,
-    RUNNING,
-    TIMEOUT,
-    WIN,
-    BattleState,
-    SimParams,
-    TickInfo,
-)
+from marl_cluster.sim.types import LOSS, RUNNING, TIMEOUT, WIN, BattleState, PairTables, SimParams, TickInfo
 from marl_cluster.sim.units import UnitArrays
 
 _READY_EPS = 1e-6
@@ -73,19 +63,6 @@ def _apply_hits(
     new_shield = jnp.where(n_health > 0, 0.0, shield - raw)
     new_health = jnp.maximum(health - to_health, 0.0)
     return jnp.maximum(new_shield, 0.0), new_health
-
-
-@struct.dataclass
-class PairTables:
-    """Per (ally, enemy) pair constants, precomputed once per scenario."""
-
-    reach2_a: jnp.ndarray  # [A, E] squared centre distance at which the ally reaches the enemy
-    reach2_e: jnp.ndarray  # [A, E] ... at which the enemy reaches the ally
-    dmg_a: jnp.ndarray  # [A, E] one hit, ally on enemy (base + bonus), before shields and armor
-    dmg_e: jnp.ndarray  # [A, E] enemy on ally
-    # [U] how far past reach (in squared distance minus squared reach) an attack-moving unit
-    # still chases, taken against a target of its own radius (exact for one unit type)
-    acquire_margin: jnp.ndarray
 
 
 def pair_tables(u: UnitArrays, n_allies: int, acquire_range: float) -> PairTables:
@@ -160,9 +137,9 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     chase_ok = best <= pt.acquire_margin
     pick_a, pick_e, tgt_a, tgt_e = near_a, near_e, idx_a, idx_e
     hp = state.health + state.shield
-    if params.ally_targeting == "weakest":  # lowest health + shield in range, ties by distance
+    if params.ally_targeting == Targeting.WEAKEST:  # lowest health + shield in range, ties by distance
         pick_a, tgt_a, _ = _choose(hp[None, na:] * 1e4 + d2, both & (d2 <= pt.reach2_a), 1)
-    if params.enemy_targeting == "weakest":
+    if params.enemy_targeting == Targeting.WEAKEST:
         pick_e, tgt_e, _ = _choose(hp[:na, None] * 1e4 + d2, both & (d2 <= pt.reach2_e), 0)
 
     ready = (state.cooldown <= _READY_EPS) & alive
@@ -181,14 +158,14 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     # ---- movement, for units still alive that did not fire
     stance = state.orders.stance
     goal = state.orders.target
-    attack = stance == ATTACK_MOVE
+    attack = stance == Stance.ATTACK_MOVE
     # attack-move: an enemy in weapon range stops the unit, one within acquire range is chased
     chase = attack & chase_ok
     near = jnp.concatenate([jnp.minimum(idx_a, ne - 1) + na, jnp.minimum(idx_e, na - 1)])
     near_x, near_y = x[near], y[near]
     gx = jnp.where(chase, near_x, goal[:, 0])
     gy = jnp.where(chase, near_y, goal[:, 1])
-    moves = (health > 0.0) & ~fire & (stance != HOLD) & ~(attack & in_range)
+    moves = (health > 0.0) & ~fire & (stance != Stance.HOLD) & ~(attack & in_range)
     mx, my = gx - x, gy - y
     dist = jnp.sqrt(mx * mx + my * my)
     max_step = u.speed * params.dt

@@ -73,7 +73,7 @@ def decision_step(
 
 def n_decisions(scenario: Scenario, frame_skip: int) -> int:
     """Decisions needed for any episode to finish (by the time limit at the latest)."""
-    return -(-scenario.params.time_limit // frame_skip)
+    return scenario.params.n_decisions(frame_skip)
 
 
 def batched_decision_step(

@@ -6,20 +6,17 @@ axis. `U = n_allies + n_enemies`, allies first; `R` is the number of terrain rec
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import jax.numpy as jnp
 from flax import struct
 
+from marl_cluster.config import DT, Stance, Targeting
 from marl_cluster.sim.units import UnitArrays
 
-if TYPE_CHECKING:
-    from marl_cluster.sim.physics import PairTables
-
-# Stances: how a unit follows its order point.
-MOVE = 0  # walk to the target while the weapon cools down; fire when ready and in range
-ATTACK_MOVE = 1  # walk to the target, but stop when an enemy is in range and chase what is near
-HOLD = 2  # never move; fire at whatever comes into range
+# Stances (how a unit follows its order point) are `config.Stance`; these names are its members,
+# kept for the array code that compares against them.
+MOVE = Stance.MOVE
+ATTACK_MOVE = Stance.ATTACK_MOVE
+HOLD = Stance.HOLD
 
 # Outcomes.
 RUNNING = 0
@@ -29,20 +26,39 @@ TIMEOUT = 3
 
 
 @struct.dataclass
+class PairTables:
+    """Per (ally, enemy) pair constants, precomputed once per scenario (`physics.pair_tables`)."""
+
+    reach2_a: jnp.ndarray  # [A, E] squared centre distance at which the ally reaches the enemy
+    reach2_e: jnp.ndarray  # [A, E] ... at which the enemy reaches the ally
+    dmg_a: jnp.ndarray  # [A, E] one hit, ally on enemy (base + bonus), before shields and armor
+    dmg_e: jnp.ndarray  # [A, E] enemy on ally
+    # [U] how far past reach (in squared distance minus squared reach) an attack-moving unit
+    # still chases, taken against a target of its own radius (exact for one unit type)
+    acquire_margin: jnp.ndarray
+
+
+@struct.dataclass
 class SimParams:
-    """Everything the physics needs that is not state. Arrays may be traced and vmapped."""
+    """Everything the physics needs that is not state. Arrays may be traced and vmapped; the
+    static fields (not pytree leaves) fix shapes and code paths, so changing one recompiles."""
 
     units: UnitArrays  # per-unit stats, [U] each
-    pairs: PairTables  # per (ally, enemy) constants, [A, E] each (see physics.pair_tables)
+    pairs: PairTables  # per (ally, enemy) constants, [A, E] each
     terrain: jnp.ndarray  # [R, 4] impassable rectangles (x0, y0, x1, y1)
     size: jnp.ndarray  # [2] map width, height
     objective: jnp.ndarray  # [3] (x, y, radius) of the point enemies try to take; radius 0: none
-    dt: float = 1.0 / 16.0
+    dt: float = DT  # seconds per tick
     capture_ticks: int = 32  # ticks an objective must be held by enemies alone to count as taken
-    time_limit: int = 960  # ticks before a time-out
+    # ticks before a time-out; static because episode lengths (scan lengths) are computed from it
+    time_limit: int = struct.field(pytree_node=False, default=960)
     n_allies: int = struct.field(pytree_node=False, default=45)
-    ally_targeting: str = struct.field(pytree_node=False, default="closest")
-    enemy_targeting: str = struct.field(pytree_node=False, default="closest")
+    ally_targeting: Targeting = struct.field(pytree_node=False, default=Targeting.CLOSEST)
+    enemy_targeting: Targeting = struct.field(pytree_node=False, default=Targeting.CLOSEST)
+
+    def n_decisions(self, frame_skip: int) -> int:
+        """Decisions of `frame_skip` ticks that any episode needs to end (by the time limit at the latest)."""
+        return -(-self.time_limit // frame_skip)
 
 
 @struct.dataclass
@@ -50,7 +66,7 @@ class Orders:
     """Per-unit orders a controller gives; held until the controller changes them."""
 
     target: jnp.ndarray  # [U, 2] float32 point to walk to
-    stance: jnp.ndarray  # [U] int32, MOVE | ATTACK_MOVE | HOLD
+    stance: jnp.ndarray  # [U] int32, a config.Stance value
 
 
 @struct.dataclass
