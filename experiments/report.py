@@ -54,7 +54,8 @@ def pinned_defaults(sweep_dir: str, ident: dict) -> list[str]:
     default and that the sweep did not --set itself."""
     import dataclasses
 
-    from marl_cluster.config import EnvConfig, default_train_config
+    from marl_cluster.config import EnvConfig
+    from marl_cluster.env import default_train_config
 
     # what a run of this sweep would get today, and what a field absent from an old config.json
     # was when it ran (the field did not exist yet: its dataclass default)

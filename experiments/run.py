@@ -22,7 +22,8 @@ import time
 
 def build_config(args):
     """The validated TrainConfig from the command line (raises ValueError naming the field)."""
-    from marl_cluster.config import default_train_config, override
+    from marl_cluster.config import override
+    from marl_cluster.env import default_train_config
 
     kw = {}
     if args.battles is not None:
@@ -365,7 +366,7 @@ def evaluate_run(trainer, state, cfg, out: str, episodes: int, gif: bool = True,
     wins = int(res["win"].sum())
     lo, hi = wilson_interval(wins, episodes)
     summary = {
-        "map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": cfg.env.n_groups,
+        "map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": trainer.env.n_groups,
         "seed_index": seed_index, "episodes": episodes, "actions": "mode" if deterministic else "sampled",
         "win_rate": wins / episodes, "win_rate_ci95": [lo, hi],
         "loss_rate": float(res["loss"].mean()), "timeout_rate": float(res["timeout"].mean()),

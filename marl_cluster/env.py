@@ -17,15 +17,47 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from marl_cluster.config import EnvConfig
+from marl_cluster.config import TRAIN_BATTLES, EnvConfig, SimConfig, TrainConfig, check_int
 from marl_cluster.control import decompose, execute, observe
 from marl_cluster.control.decompose import Groups
 from marl_cluster.control.observe import Observation
 from marl_cluster.sim import maps, rollout
 from marl_cluster.sim.maps import Scenario
-from marl_cluster.sim.types import ATTACK_MOVE, LOSS, MOVE, RUNNING, TIMEOUT, WIN, BattleState
+from marl_cluster.sim.types import LOSS, RUNNING, TIMEOUT, WIN, BattleState
 
-STANCE = {"move": MOVE, "attack_move": ATTACK_MOVE}
+
+def check_config(config: EnvConfig) -> Scenario:
+    """Validate what in `config` depends on its map, and return the map's scenario.
+
+    The checks a config cannot make on its own (it builds nothing): the map is known and can place
+    the armies, `k` is at most the army's size, and a spawn curriculum has a map `spawn_region`.
+    Raises a ValueError naming the field, the value and what is allowed, before anything compiles.
+    """
+    scenario = maps.scenario_for(config.sim)
+    c = "EnvConfig"
+    if config.decomposition != "independent":
+        check_int(c, "k", config.k, 1, scenario.n_allies)
+    if config.spawn_spread > 0 and maps.MAPS[config.sim.map].spawn_region is None:
+        with_region = sorted(m for m, spec in maps.MAPS.items() if spec.spawn_region is not None)
+        raise ValueError(
+            f"{c}.spawn_spread={config.spawn_spread} needs a map with a spawn_region; "
+            f"map {config.sim.map!r} has none (maps with one: {with_region})"
+        )
+    return scenario
+
+
+def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwargs) -> TrainConfig:
+    """A `TrainConfig` for `map_name` with `preset`'s network and the map's own training defaults
+    (its spawn curriculum, `MapSpec.train_spawn_spread`). Keyword arguments set `SimConfig` or
+    `EnvConfig` fields; `n_battles` defaults to `config.TRAIN_BATTLES`. Validated like `ClusterEnv`."""
+    if map_name not in maps.MAPS:
+        raise ValueError(f"SimConfig.map must be one of {sorted(maps.MAPS)}, got {map_name!r}")
+    env_kwargs.setdefault("spawn_spread", maps.MAPS[map_name].train_spawn_spread)
+    sim_kwargs = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in SimConfig.__dataclass_fields__}
+    sim_kwargs.setdefault("n_battles", TRAIN_BATTLES)
+    cfg = TrainConfig(env=EnvConfig(sim=SimConfig(map=map_name, **sim_kwargs), **env_kwargs), preset=preset)
+    check_config(cfg.env)
+    return cfg
 
 
 @struct.dataclass
@@ -70,19 +102,22 @@ class ClusterEnv:
 
     def __init__(self, config: EnvConfig):
         self.config = config
-        self.scenario = config.sim.scenario
-        self.n_groups = config.n_groups
+        self.scenario = check_config(config)
+        # groups per battle: k, or one per ally for the independent decomposition
+        self.n_groups = self.scenario.n_allies if config.decomposition == "independent" else config.k
+        # decisions any episode needs to end (by the time limit at the latest): scan lengths
+        self.n_decisions = self.scenario.params.n_decisions(config.sim.frame_skip)
         size = tuple(float(v) for v in self.scenario.params.size)
         self._decompose = decompose.make_decompose(config.decomposition, config.k, config.kmeans_iters, size,
                                                    config.kmeans_inits)
-        self._stance = STANCE[config.stance]
+        self._stance = config.group_stance
 
     # ------------------------------------------------------------------ params and spaces
     def default_params(self) -> EnvParams:
         sc = self.scenario
         u = sc.params.units
         na = sc.n_allies
-        img = observe.terrain_image(sc.params.terrain, sc.params.size, self.config.resolution)
+        img = observe.terrain_image(sc.params.terrain, sc.params.size, self.config.image_resolution)
         return EnvParams(
             scenario=sc,
             terrain=jnp.asarray(img),
@@ -119,7 +154,8 @@ class ClusterEnv:
         frac = observe.health_fraction(health, shield, u.max_health, u.max_shield)
         terrain = params.terrain if self.config.terrain_channel else None
         return observe.observe(
-            pos, frac, groups, self.scenario.n_allies, params.scenario.params.size, self.config.resolution, terrain
+            pos, frac, groups, self.scenario.n_allies, params.scenario.params.size, self.config.image_resolution,
+            terrain,
         )
 
     def potential(self, battle: BattleState) -> jnp.ndarray:
@@ -227,7 +263,7 @@ def obs_dict(obs: Observation) -> dict[str, jnp.ndarray]:
 def make_brax_env(config: EnvConfig):
     """A brax `Env` for `config`: `reset(rng) -> State`, `step(state, action[G*2]) -> State`.
 
-    brax is imported here only (importing it pulls in mujoco and costs ~2 s). The rng lives in
+    brax is imported here only (importing it pulls in mujoco, which is slow). The rng lives in
     `state.info['rng']`; `pipeline_state` is the `EnvState`. There is no auto-reset inside: brax's
     `AutoResetWrapper` does it. Metrics: win, loss, timeout, damage_dealt, damage_taken.
     """
@@ -266,7 +302,7 @@ def make_brax_env(config: EnvConfig):
 
         @property
         def observation_size(self):
-            r, g, c = config.resolution, self.env.n_groups, self.env.n_world_channels
+            r, g, c = self.env.config.image_resolution, self.env.n_groups, self.env.n_world_channels
             u = self.env.scenario.n_allies + self.env.scenario.n_enemies
             return {"local": (g, r, r, 1), "world": (r, r, c), "mask": (g,), "centers": (g, 2), "units": (u, 4)}
 

@@ -102,7 +102,7 @@ def test_a_dead_groups_input_changes_nothing():
 
 def test_trainer_smoke_run_updates_parameters():
     from marl_cluster.agents.train import make_train
-    from marl_cluster.config import default_train_config
+    from marl_cluster.env import default_train_config
 
     cfg = default_train_config("hill", "smoke", n_battles=8, k=3)
     cfg = dataclasses.replace(cfg, n_steps=4, total_steps=8 * 4 * 2, updates_per_chunk=2, n_minibatches=2)
@@ -122,7 +122,7 @@ def test_trainer_smoke_run_updates_parameters():
      ({"total_steps": 10}, "total_steps")],
 )
 def test_bad_train_config_names_the_field(kwargs, field):
-    from marl_cluster.config import default_train_config
+    from marl_cluster.env import default_train_config
 
     base = default_train_config("hill", "smoke", n_battles=8)
     with pytest.raises(ValueError, match=field):
@@ -133,7 +133,7 @@ def test_smoke_training_learns_the_skirmish():
     """On the trivial skirmish map (6 allies walk to 3 holding enemies) the win rate rises clearly
     above the untrained policy's within a few updates."""
     from marl_cluster.agents.train import make_train
-    from marl_cluster.config import default_train_config
+    from marl_cluster.env import default_train_config
 
     # stance "move": with attack_move the members fight on their own and an untrained policy
     # already wins 93 % here, leaving nothing for PPO to learn
@@ -165,7 +165,7 @@ def test_policy_trajectories_match_the_evaluation():
     """agents.evaluate.make_trajectories plays the same battles as make_evaluate (same key)."""
     from marl_cluster.agents.evaluate import make_evaluate, make_trajectories
     from marl_cluster.agents.train import make_train
-    from marl_cluster.config import default_train_config
+    from marl_cluster.env import default_train_config
     from marl_cluster.sim.types import WIN
 
     cfg = default_train_config("skirmish", "smoke", n_battles=8, k=2)

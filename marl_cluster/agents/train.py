@@ -108,7 +108,7 @@ def _source(s: EnvState) -> ObsSource:
 
 def make_train(config: TrainConfig) -> Trainer:
     """Build the trainer for `config` (validated when the config was built)."""
-    env = ClusterEnv(config.env)
+    env = ClusterEnv(config.resolved_env)  # the preset's image resolution unless env sets one
     env_params = env.default_params()
     net_cfg = networks.PRESETS[config.preset]
     net = networks.ActorCritic(net_cfg)
