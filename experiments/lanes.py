@@ -24,11 +24,12 @@ reinforcement) into `--out`.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 import numpy as np
+
+from marl_cluster import cli
 
 LEFT, CENTRE, RIGHT = 0, 1, 2
 
@@ -166,17 +167,14 @@ def play_runs(run_dirs: list[str], episodes: int, seed: int) -> list[tuple[str, 
     """(label, scenario, Trajectory) for every seed of every run."""
     import jax
 
-    from experiments.evaluate import load_run
-    from marl_cluster.agents.evaluate import make_trajectories
+    from marl_cluster import evaluation, runs
 
     out = []
     for d in run_dirs:
-        cfg, trainer, state, _ = load_run(d)
-        play = make_trajectories(trainer, episodes)
+        cfg, trainer, state, _ = runs.load_run(d)
+        play = evaluation.make_trajectories(trainer, episodes)
         for s in range(cfg.n_seeds):
-            variables = {"params": jax.tree_util.tree_map(lambda a, s=s: a[s], state.params)}
-            if state.batch_stats:
-                variables["batch_stats"] = jax.tree_util.tree_map(lambda a, s=s: a[s], state.batch_stats)
+            variables = evaluation.seed_variables(state, s)
             tr = jax.device_get(play(variables, jax.random.PRNGKey(seed)))
             label = f"{cfg.env.decomposition}" + (f" k={cfg.env.k}" if cfg.env.decomposition != "independent" else "")
             out.append((f"{label} (seed {cfg.seed + s})", trainer.env.scenario, tr))
@@ -236,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     from marl_cluster import parallel
 
     parallel.use_host_devices()
-    ap = argparse.ArgumentParser(prog="python -m experiments.lanes", description=__doc__.splitlines()[0],
+    ap = cli.ArgumentParser(prog="python -m experiments.lanes", description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("runs", nargs="+", help="run directories of experiments.run / experiments.sweep (defense)")
     ap.add_argument("--episodes", type=int, default=300, help="episodes per policy and seed")
@@ -248,13 +246,14 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.lookahead < 1:
         ap.error(f"--lookahead must be >= 1, got {args.lookahead}")
+    from marl_cluster import runs
+
     maps_seen = set()
     for d in args.runs:
-        path = os.path.join(d, "config.json")
-        if not os.path.exists(path):
-            ap.error(f"{d} holds no run (no config.json)")
-        with open(path) as f:
-            maps_seen.add(json.load(f)["env"]["sim"]["map"])
+        try:
+            maps_seen.add(runs.load_config(d).env.sim.map)
+        except ValueError as e:
+            ap.error(str(e))
     if len(maps_seen) != 1:
         ap.error(f"every run must be on the same map, got {sorted(maps_seen)}")
     (map_name,) = maps_seen
@@ -264,7 +263,11 @@ def main(argv: list[str] | None = None) -> int:
         _geometry(maps.make_scenario(map_name))
     except ValueError as e:
         ap.error(str(e))
-    played = play_runs(args.runs, args.episodes, args.seed) + play_scripted(map_name, args.episodes, args.seed)
+    try:
+        played = play_runs(args.runs, args.episodes, args.seed)
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        return cli.fail(e)
+    played += play_scripted(map_name, args.episodes, args.seed)
     per_policy, summaries = {}, {}
     for label, scenario, tr in played:
         left_x, right_x, mid_x = _geometry(scenario)
@@ -278,9 +281,9 @@ def main(argv: list[str] | None = None) -> int:
               f"err {s['allocation_error']}  reserve {s['reserve_share']}  -> weaker {s['reserve_to_weaker']}",
               flush=True)
     os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "lanes.json"), "w") as f:
-        json.dump({"map": map_name, "episodes": args.episodes, "lookahead": args.lookahead, "seed": args.seed,
-                   "runs": args.runs, "policies": summaries}, f, indent=1)
+    runs.write_json(os.path.join(args.out, "lanes.json"),
+                    {"map": map_name, "episodes": args.episodes, "lookahead": args.lookahead, "seed": args.seed,
+                     "runs": args.runs, "policies": summaries}, indent=1)
     plot(per_policy, summaries, os.path.join(args.out, "lanes.png"))
     print(f"wrote {os.path.join(args.out, 'lanes.json')} and lanes.png")
     return 0

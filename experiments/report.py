@@ -13,13 +13,13 @@ inserted as it is.
 
 from __future__ import annotations
 
-import argparse
 import csv
-import json
 import os
 import platform
 import shutil
 import sys
+
+from marl_cluster import cli, runs, summaries
 
 
 def machine() -> str:
@@ -64,8 +64,9 @@ def pinned_defaults(sweep_dir: str, ident: dict) -> list[str]:
     for c in ident["configurations"]:
         path = os.path.join(sweep_dir, c["name"], "config.json")
         if os.path.exists(path):
-            with open(path) as f:
-                env = json.load(f)["env"]
+            env = runs.read_json(path).get("env")
+            if not isinstance(env, dict):
+                raise ValueError(f"{path} has no 'env' section: it is not a config.json experiments.run wrote")
             break
     else:
         return []
@@ -148,17 +149,16 @@ def return_table(curves_csv: str) -> str:
 
 def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
     """Copy one sweep's artefacts; returns (map name, its markdown section)."""
-    from experiments.sweep import markdown_table, write_outputs
-
-    with open(os.path.join(sweep_dir, "sweep.json")) as f:
-        ident = json.load(f)
+    ident = runs.read_json(os.path.join(sweep_dir, "sweep.json"))
+    for key in ("map", "configurations", "seeds", "preset"):
+        if key not in ident:
+            raise ValueError(f"{sweep_dir}/sweep.json lacks {key!r}: it is not a sweep.json experiments.sweep wrote")
     # re-summarise from the runs' own metrics first, so every table and plot comes from today's
     # summarising code even for a sweep that finished before it changed
     scripted = None
     if os.path.exists(os.path.join(sweep_dir, "scripted.json")):
-        with open(os.path.join(sweep_dir, "scripted.json")) as f:
-            scripted = json.load(f)
-    write_outputs(sweep_dir, ident["configurations"], scripted, ident["map"])
+        scripted = runs.read_json(os.path.join(sweep_dir, "scripted.json"))
+    summaries.write_outputs(sweep_dir, ident["configurations"], scripted, ident["map"])
     # files are named after the sweep directory, so two sweeps of one map (e.g. defense and a k
     # sweep of it in defense_k) keep their own figures
     name = os.path.basename(os.path.normpath(sweep_dir))
@@ -189,7 +189,7 @@ def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
         f"{finished} of {asked} configurations finished; together they trained for {wall / 60:.1f} min "
         f"(sum of the configurations' wall-clock, evaluation included).",
         "",
-        markdown_table(summary, scripted).rstrip(),
+        summaries.markdown_table(summary, scripted).rstrip(),
         "",
         return_table(os.path.join(sweep_dir, "curves.csv")),
         "",
@@ -218,8 +218,10 @@ def lanes_section(lanes_dir: str, results_dir: str) -> str:
     """Copy experiments.lanes' lanes.json / lanes.png as results/NAME.json / NAME.png, NAME being
     the analysis directory's name (so two analyses of one map do not overwrite each other); returns
     the markdown section."""
-    with open(os.path.join(lanes_dir, "lanes.json")) as f:
-        d = json.load(f)
+    d = runs.read_json(os.path.join(lanes_dir, "lanes.json"))
+    for key in ("map", "runs", "episodes", "lookahead", "policies"):
+        if key not in d:
+            raise ValueError(f"{lanes_dir}/lanes.json lacks {key!r}: it is not a lanes.json experiments.lanes wrote")
     name = os.path.basename(os.path.normpath(lanes_dir))
     shutil.copyfile(os.path.join(lanes_dir, "lanes.json"), os.path.join(results_dir, f"{name}.json"))
     if os.path.exists(os.path.join(lanes_dir, "lanes.png")):
@@ -228,11 +230,11 @@ def lanes_section(lanes_dir: str, results_dir: str) -> str:
     def cell(v):
         return "–" if v is None else f"{v:.2f}"
 
-    runs = " ".join(d["runs"])
+    run_dirs = " ".join(d["runs"])
     lines = [
         f"### Behaviour on {d['map']} ({name}): lanes, reserve, reinforcement",
         "",
-        f"`python -m experiments.lanes {runs} --episodes {d['episodes']} --lookahead {d['lookahead']}`",
+        f"`python -m experiments.lanes {run_dirs} --episodes {d['episodes']} --lookahead {d['lookahead']}`",
         "",
         f"{d['episodes']} episodes per policy and seed from the usual spawn (trained policies sample their "
         f"actions). 'Ally split' is the share of the allies committed to a lane that are in the left one, "
@@ -252,7 +254,7 @@ def lanes_section(lanes_dir: str, results_dir: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__.splitlines()[0])
+    ap = cli.ArgumentParser(prog="python -m experiments.report", description=__doc__.splitlines()[0])
     ap.add_argument("sweeps", nargs="+", help="sweep directories written by experiments.sweep")
     ap.add_argument("--out", default="docs", help="where results.md and results/ go")
     ap.add_argument("--claims", default=None, help="hand-written discussion (default OUT/results/claims.md)")
@@ -268,8 +270,11 @@ def main(argv: list[str] | None = None) -> int:
     results_dir = os.path.join(args.out, "results")
     os.makedirs(results_dir, exist_ok=True)
     claims_path = args.claims or os.path.join(results_dir, "claims.md")
-    sections = [map_section(d, results_dir)[1] for d in args.sweeps]
-    sections += [lanes_section(d, results_dir) for d in args.lanes]
+    try:
+        sections = [map_section(d, results_dir)[1] for d in args.sweeps]
+        sections += [lanes_section(d, results_dir) for d in args.lanes]
+    except ValueError as e:
+        return cli.fail(e)
     text = [
         "# Results: clustered vs independent control",
         "",

@@ -43,7 +43,8 @@ class RunCheckpoints:
         return self._restore(self.latest, like)
 
     def restore_best(self, like):
-        """The best checkpoint (highest chunk win rate so far), like `restore_latest`."""
+        """The best checkpoint (the highest win rate over a full window of episodes so far, or the
+        first checkpoint until there is one), like `restore_latest`."""
         return self._restore(self.best, like)
 
     def _restore(self, manager, like):
@@ -58,7 +59,9 @@ class RunCheckpoints:
         try:
             state = manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
         except Exception as e:  # orbax raises many kinds; the user needs to know which file failed
-            raise RuntimeError(f"checkpoint {manager.directory}/{step} is unreadable: {e}") from e
+            # the first line of orbax's message: it can run to pages, and a command prints this as one line
+            first = next((line.strip() for line in str(e).splitlines() if line.strip()), type(e).__name__)
+            raise RuntimeError(f"checkpoint {manager.directory}/{step} is unreadable: {first[:300]}") from e
         return step, state
 
     def close(self) -> None:

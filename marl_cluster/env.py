@@ -21,7 +21,7 @@ from marl_cluster.config import TRAIN_BATTLES, EnvConfig, SimConfig, TrainConfig
 from marl_cluster.control import decompose, execute, observe
 from marl_cluster.control.decompose import Groups
 from marl_cluster.control.observe import Observation
-from marl_cluster.sim import maps, rollout
+from marl_cluster.sim import maps, physics, rollout
 from marl_cluster.sim.maps import Scenario
 from marl_cluster.sim.types import LOSS, RUNNING, TIMEOUT, WIN, BattleState
 
@@ -196,6 +196,13 @@ class ClusterEnv:
 
     def _advance(self, key, state: EnvState, actions, params: EnvParams):
         """execute -> frame_skip ticks -> cluster: (state, reward, done, info), nothing observed."""
+        return self.advance_ticks(key, state, actions, params)[:4]
+
+    def advance_ticks(self, key, state: EnvState, actions, params: EnvParams):
+        """One decision without auto-reset or observation, keeping its ticks: (state, reward, done,
+        info, (battle states [frame_skip], `TickInfo`s [frame_skip])). What `step_env` advances by;
+        a viewer replays a policy's episode tick by tick from it (`evaluation.record_policy_episode`)
+        with exactly the environment's dynamics. Unused, the per-tick outputs cost nothing under jit."""
         sc = params.scenario
         na = self.scenario.n_allies
         battle = state.battle
@@ -203,7 +210,13 @@ class ClusterEnv:
             state.groups, actions, battle.pos[:na], self.config.action_scale, sc.params.size, self._stance
         )
         battle = rollout.set_ally_orders(battle, orders, na)
-        battle, ticks = rollout.run_ticks(battle, sc, self.config.sim.frame_skip)
+
+        def tick(b, _):
+            b, tick_info = physics.tick(b, sc.params)
+            return b, (b, tick_info)
+
+        battle, (tick_states, tick_infos) = jax.lax.scan(tick, battle, None, length=self.config.sim.frame_skip)
+        ticks = rollout.StepInfo(damage_dealt=tick_infos.damage_dealt.sum(), damage_taken=tick_infos.damage_taken.sum())
         groups = self.cluster(key, battle, state.groups)
         out = battle.outcome
         was_running = state.battle.outcome == RUNNING
@@ -235,7 +248,7 @@ class ClusterEnv:
             episode_length=ep_len,
             allies_alive=battle.alive[:na].sum(),
         )
-        return new, reward.astype(jnp.float32), done, info
+        return new, reward.astype(jnp.float32), done, info, (tick_states, tick_infos)
 
     def step(self, key, state: EnvState, actions, params: EnvParams):
         """One decision with auto-reset: when the episode ends, the returned obs and state are a

@@ -118,8 +118,10 @@ class MetricsCSV:
             with open(path, "w", newline="") as f:
                 csv.DictWriter(f, COLUMNS).writeheader()
             return
+        read_csv(path)  # a ValueError naming the file and line if it is garbled
         with open(path, newline="") as f:
-            kept = [r for r in csv.DictReader(f) if int(r["update"]) <= resume_update]
+            # the rows as written, so that a resumed run's file is the uninterrupted one's
+            kept = [r for r in csv.DictReader(f) if float(r["update"]) <= resume_update]
         tmp = path + ".tmp"
         with open(tmp, "w", newline="") as f:
             w = csv.DictWriter(f, COLUMNS)
@@ -135,8 +137,30 @@ class MetricsCSV:
 
 
 def read_csv(path: str) -> list[dict]:
-    with open(path, newline="") as f:
-        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    """The rows of a metrics.csv (`COLUMNS`, every value a float); a ValueError naming the file, the
+    line and the column if it is not such a file."""
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            header = reader.fieldnames or []
+            missing = [c for c in ("seed", "update", "env_steps", "episodes", "win_rate") if c not in header]
+            if missing:
+                raise ValueError(f"{path} is not a metrics file: its header lacks {', '.join(missing)} "
+                                 f"(expected the columns {', '.join(COLUMNS)})")
+            rows = []
+            for r in reader:
+                row = {}
+                for k, v in r.items():
+                    if k is None or v is None:
+                        raise ValueError(f"{path}, line {reader.line_num}: {len(header)} columns expected")
+                    try:
+                        row[k] = float(v)
+                    except ValueError:
+                        raise ValueError(f"{path}, line {reader.line_num}: {k} is {v!r}, not a number") from None
+                rows.append(row)
+            return rows
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise ValueError(f"{path} is not a metrics file: {e}") from None
 
 
 class TensorBoard:

@@ -162,11 +162,10 @@ def test_patch_conv_equals_a_valid_strided_conv():
 
 
 def test_policy_trajectories_match_the_evaluation():
-    """agents.evaluate.make_trajectories plays the same battles as make_evaluate (same key)."""
-    from marl_cluster.agents.evaluate import make_evaluate, make_trajectories
+    """evaluation.make_trajectories plays the same battles as make_evaluate (same key)."""
     from marl_cluster.agents.train import make_train
     from marl_cluster.env import default_train_config
-    from marl_cluster.sim.types import WIN
+    from marl_cluster.evaluation import make_evaluate, make_trajectories
 
     cfg = default_train_config("skirmish", "smoke", n_battles=8, k=2)
     tr = make_train(cfg)
@@ -175,6 +174,6 @@ def test_policy_trajectories_match_the_evaluation():
     key = jax.random.PRNGKey(3)
     ev = make_evaluate(tr, 16, deterministic=True)(variables, key)
     traj = make_trajectories(tr, 16, deterministic=True)(variables, key)
-    np.testing.assert_array_equal(np.asarray(traj.outcome == WIN), np.asarray(ev["win"]))
+    np.testing.assert_array_equal(np.asarray(traj.outcome), np.asarray(ev["outcome"]))
     alive_end = (np.asarray(traj.hp[-1])[:, : tr.env.scenario.n_allies] > 0).sum(1)
     np.testing.assert_array_equal(alive_end, np.asarray(ev["allies_alive"]))

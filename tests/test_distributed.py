@@ -121,7 +121,7 @@ def test_a_missing_process_is_an_error_not_a_hang(tmp_path):
 
 
 def test_a_run_resumes_only_on_its_process_count(tmp_path):
-    from experiments.run import check_launch, write_launch
+    from marl_cluster.runs import check_launch, write_launch
 
     write_launch(str(tmp_path), 2)
     check_launch(str(tmp_path), 2, resume=True)

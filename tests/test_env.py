@@ -156,7 +156,7 @@ def test_brax_training_wrappers_drive_the_env():
 def test_a_hand_written_group_policy_wins_hill_through_the_env():
     """The env's group interface can express hill's winning strategy: three K-means groups, two
     sent round the ridge's ends, members attack-moving, win (control.group_scripted)."""
-    from experiments.evaluate import evaluate_groups
+    from marl_cluster.evaluation import evaluate_groups
 
     out = evaluate_groups("hill", 16, k=3, stance="attack_move", seed=1)
     assert out["win_rate"] >= 0.8, out

@@ -111,7 +111,7 @@ def test_report_collects_a_sweep_into_results_md(tiny, tmp_path):
 def test_summary_figures_by_hand():
     """Seed 0 crosses 80 % at step 200 (wall 20 s); seed 1 never does; a chunk without finished
     episodes (NaN) is skipped when reading the final rate."""
-    from experiments.sweep import summarise
+    from marl_cluster.summaries import summarise
 
     nan = float("nan")
     cols = ("seed", "env_steps", "wall_s", "episodes", "win_rate", "mean_return", "steps_per_s")
@@ -143,7 +143,7 @@ def test_summary_figures_by_hand():
 def test_reaching_80_needs_100_episodes():
     """Seed 0 reads 1.00 off its first 3 episodes; that is not a full window, so it reaches 80 %
     only at step 300, when its latest 100 episodes win 90 %."""
-    from experiments.sweep import summarise
+    from marl_cluster.summaries import summarise
 
     cols = ("seed", "env_steps", "wall_s", "episodes", "win_rate", "mean_return", "steps_per_s")
     rows = [dict(zip(cols, v)) for v in [

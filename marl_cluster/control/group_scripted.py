@@ -9,6 +9,8 @@ heads for the centroid of the living enemies. The actions point at each group's 
 saturate at +-1 beyond `action_scale` cells.
 
     python -m experiments.evaluate hill --policy groups --k 3 --stance attack_move
+
+`marl_cluster.evaluation.evaluate_groups` plays it through the env.
 """
 
 from __future__ import annotations
@@ -16,19 +18,17 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from marl_cluster.sim.maps import Scenario
+from marl_cluster.sim.scripted import hill_lanes
 
 
 def hill_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
     """[G, 2] actions for one battle's groups (`control.decompose.Groups`, `sim.types.BattleState`)."""
-    p = scenario.params
     na = scenario.n_allies
     k = groups.centers.shape[0]
     cen = groups.centers
     epos, ealive = battle.pos[na:], battle.alive[na:]
     target = (epos * ealive[:, None]).sum(0) / jnp.maximum(ealive.sum(), 1)
-    x0, x1 = p.terrain[:, 0].min(), p.terrain[:, 2].max()
-    top_end, bottom_end = p.terrain[:, 3].max(), p.terrain[:, 1].min()
-    lane_y = jnp.stack([0.5 * (top_end + p.size[1]), 0.5 * (top_end + bottom_end), 0.5 * bottom_end])
+    x0, x1, lane_y = hill_lanes(scenario.params)
     # rank by height among living groups: 0 = highest
     rank = jnp.argsort(jnp.argsort(jnp.where(groups.alive, -cen[:, 1], jnp.inf)))
     n_alive = groups.alive.sum()

@@ -72,6 +72,17 @@ def flat_reference(state: BattleState, scenario: Scenario) -> Orders:
     return Orders(target=jnp.broadcast_to(target, (na, 2)), stance=jnp.full(na, stance, jnp.int32))
 
 
+def hill_lanes(params) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """(x0, x1, lane_y) of hill's ridge from its terrain (`ScenarioParams`): the ridge's near and
+    far faces, and the y of the three ways past it ([3]: over the top end, through the passage,
+    under the bottom end), each midway between the ridge and the map's edge or the other piece.
+    The unit-level reference and the group-level policy (`control.group_scripted`) both steer by it."""
+    x0, x1 = params.terrain[:, 0].min(), params.terrain[:, 2].max()
+    top_end, bottom_end = params.terrain[:, 3].max(), params.terrain[:, 1].min()
+    lane_y = jnp.stack([0.5 * (top_end + params.size[1]), 0.5 * (top_end + bottom_end), 0.5 * bottom_end])
+    return x0, x1, lane_y
+
+
 def hill_reference(state: BattleState, scenario: Scenario) -> Orders:
     """Three groups: two walk round the ridge's ends, the third waits, then all strike together.
 
@@ -86,9 +97,7 @@ def hill_reference(state: BattleState, scenario: Scenario) -> Orders:
     epos, ealive = _enemy(state, scenario)
     target = _centroid(epos, ealive, apos.mean(0))
     third = jnp.arange(na) * 3 // na  # 0 top rows, 1 middle, 2 bottom
-    x0, x1 = p.terrain[:, 0].min(), p.terrain[:, 2].max()
-    top_end, bottom_end = p.terrain[:, 3].max(), p.terrain[:, 1].min()
-    lane_y = jnp.stack([0.5 * (top_end + p.size[1]), 0.5 * (top_end + bottom_end), 0.5 * bottom_end])
+    x0, x1, lane_y = hill_lanes(p)
     near = jnp.stack([jnp.full(3, x0 - 2.0), lane_y], axis=1)  # [3, 2] off each end, near side
     far = jnp.stack([jnp.full(3, x1 + 4.0), lane_y], axis=1)  # ... far side
     wait = jnp.stack([x0 - 6.0, lane_y[1]])

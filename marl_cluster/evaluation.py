@@ -1,0 +1,379 @@
+"""Play whole episodes without learning and count their outcomes.
+
+One loop serves every kind of player: `play_in_batches` calls a jitted `key -> arrays` player on
+fresh keys until enough episodes are played, and `summarize` turns the outcomes into rates with a
+Wilson interval. The players are
+
+  * a scripted army at the unit level (`sim.scripted`, played by `sim.rollout.make_play`):
+    `evaluate_scripted`;
+  * any decision-level actor through `ClusterEnv` (`make_env_play`): a group-level scripted
+    policy (`control.group_scripted`, `evaluate_groups`) or a trained policy (`evaluate_policy`,
+    `evaluate_seeds`, `evaluate_saved_run`).
+
+Every evaluation starts its battles from the map's usual spawn (`ClusterEnv.evaluation_params`).
+`record_policy_episode` replays one trained episode tick by tick for the viewer, through the env's
+own step (`ClusterEnv.advance_ticks`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from marl_cluster.sim.types import LOSS, RUNNING, TIMEOUT, WIN
+
+# what eval.json keeps of each evaluation beside the main one (sampled, best, per seed)
+EVAL_KEYS = ("win_rate", "win_rate_ci95", "loss_rate", "timeout_rate", "mean_return")
+
+
+def wilson_interval(wins: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval (95 % for z = 1.96) of a win rate of `wins` out of `n`; (0, 1)
+    for n = 0."""
+    if n == 0:
+        return 0.0, 1.0
+    p = wins / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def summarize(outcome: np.ndarray, allies_alive: np.ndarray, episode_return: np.ndarray | None = None) -> dict:
+    """Rates of finished battles ([B] outcome codes, surviving allies, optionally returns): win rate
+    with its Wilson interval, loss, time-out and unfinished rates, mean allies alive (and return)."""
+    n = int(outcome.shape[0])
+    wins = int((outcome == WIN).sum())
+    out = {
+        "episodes": n,
+        "win_rate": wins / n,
+        "win_rate_ci95": list(wilson_interval(wins, n)),
+        "loss_rate": float((outcome == LOSS).mean()),
+        "timeout_rate": float((outcome == TIMEOUT).mean()),
+        "unfinished_rate": float((outcome == RUNNING).mean()),
+        "mean_allies_alive": float(allies_alive.mean()),
+    }
+    if episode_return is not None:
+        out["mean_return"] = float(episode_return.mean())
+    return out
+
+
+def play_in_batches(play: Callable[[jax.Array], dict], episodes: int, batch: int, key: jax.Array) -> dict:
+    """Call `play(key) -> {name: [batch] array}` on successive keys split from `key` until
+    `episodes` episodes are played; each array concatenated over the calls and cut to `episodes`."""
+    parts: list[dict] = []
+    done = 0
+    while done < episodes:
+        key, sub = jax.random.split(key)
+        take = min(batch, episodes - done)
+        parts.append({k: np.asarray(v)[:take] for k, v in jax.device_get(play(sub)).items()})
+        done += take
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+# ---------------------------------------------------------------------- through the environment
+# An actor maps (variables, obs [B], state [B], key) to actions [B, G, 2]; `variables` is a jit
+# argument (a trained policy's parameters) so that one compiled player serves every checkpoint.
+Actor = Callable[..., jnp.ndarray]
+
+
+def make_env_play(env, act: Actor, n_battles: int, record: bool = False):
+    """A jitted `(variables, key) -> dict of arrays` playing `n_battles` battles of `env` from the
+    usual spawn to their end (the time limit at the latest) under `act`: `outcome` [B], `allies_alive`
+    [B] and `return` [B] (the task's return, `EnvState.episode_return`, without the approach shaping),
+    and with `record` the battles once per decision: `pos` [T+1, B, U, 2] and `hp` [T+1, B, U]."""
+    params = env.evaluation_params()
+    n_dec = env.n_decisions
+    na = env.scenario.n_allies
+    reset = jax.vmap(env.reset, in_axes=(0, None))
+    step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+
+    def run(variables, key):
+        k_reset, key = jax.random.split(key)
+        obs, state = reset(jax.random.split(k_reset, n_battles), params)
+
+        def body(carry, k):
+            obs, state = carry
+            k_act, k_env = jax.random.split(k)
+            actions = act(variables, obs, state, k_act)
+            obs, state, _, _, _ = step(jax.random.split(k_env, n_battles), state, actions, params)
+            b = state.battle
+            return (obs, state), ((b.pos, b.health + b.shield) if record else None)
+
+        (_, final), seen = jax.lax.scan(body, (obs, state), jax.random.split(key, n_dec))
+        b = final.battle
+        out = {"outcome": b.outcome, "allies_alive": b.alive[:, :na].sum(1), "return": final.episode_return}
+        if record:
+            b0 = state.battle
+            out["pos"] = jnp.concatenate([b0.pos[None], seen[0]])
+            out["hp"] = jnp.concatenate([(b0.health + b0.shield)[None], seen[1]])
+        return out
+
+    return jax.jit(run)
+
+
+def policy_actor(trainer, deterministic: bool) -> Actor:
+    """A trained policy (`agents.train.Trainer.policy`) as an actor: the mode of its action
+    distribution (`deterministic`) or samples from it, as in training."""
+
+    def act(variables, obs, state, key):
+        return trainer.policy(variables, obs, key, deterministic)
+
+    return act
+
+
+def group_actor(env, policy) -> Actor:
+    """A group-level scripted policy (`control.group_scripted`: one battle's groups and state ->
+    [G, 2] actions) as an actor over a batch of battles."""
+
+    def act(variables, obs, state, key):
+        return jax.vmap(lambda s: policy(s.groups, s.battle, env.scenario, env.config.action_scale))(state)
+
+    return act
+
+
+def make_evaluate(trainer, n_episodes: int, deterministic: bool = True):
+    """`make_env_play` for the trainer's policy: a jitted `(variables, key) -> {outcome,
+    allies_alive, return}` of `n_episodes` battles side by side."""
+    return make_env_play(trainer.env, policy_actor(trainer, deterministic), n_episodes)
+
+
+def make_trajectories(trainer, n_episodes: int, deterministic: bool = False):
+    """A jitted `(variables, key) -> sim.rollout.Trajectory` of `n_episodes` battles played to their
+    end under the trainer's policy (sampled by default: the behaviour it was trained with), from the
+    map's usual spawn. The same battles as `make_evaluate` for the same key."""
+    from marl_cluster.sim.rollout import Trajectory
+
+    play = make_env_play(trainer.env, policy_actor(trainer, deterministic), n_episodes, record=True)
+
+    def run(variables, key):
+        r = play(variables, key)
+        return Trajectory(pos=r["pos"], hp=r["hp"], outcome=r["outcome"])
+
+    return run
+
+
+def record_policy_episode(trainer, variables, key):
+    """One battle from the usual spawn, tick by tick under the policy's mode, for the viewer:
+    battle states [T+1] (the start included) and `TickInfo`s [T], T = decisions x frame_skip. Each
+    decision is the env's own (`ClusterEnv.advance_ticks`), so the film is exactly its dynamics."""
+    env = trainer.env
+    params = env.evaluation_params()
+
+    def decision(state, k):
+        k_act, k_env = jax.random.split(k)
+        obs = env.observe(state.battle, state.groups, params)
+        batch = jax.tree_util.tree_map(lambda a: a[None], obs)
+        actions = trainer.policy(variables, batch, k_act, True)[0]
+        state, _, _, _, ticks = env.advance_ticks(k_env, state, actions, params)
+        return state, ticks
+
+    k_reset, key = jax.random.split(key)
+    _, state0 = env.reset(k_reset, params)
+    _, (bs, infos) = jax.lax.scan(decision, state0, jax.random.split(key, env.n_decisions))
+    flat = lambda a: a.reshape((-1,) + a.shape[2:])  # [decisions, ticks, ...] -> [T, ...]
+    bs, infos = jax.tree_util.tree_map(flat, bs), jax.tree_util.tree_map(flat, infos)
+    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), state0.battle, bs)
+    return states, infos
+
+
+# ---------------------------------------------------------------------- scripted players
+def evaluate_scripted(map_name: str, policy: str, episodes: int, seed: int = 0, frame_skip: int = 8,
+                      chunk: int = 1000) -> dict:
+    """`episodes` seeded battles of the scripted army `policy` ('blob' | 'reference' | 'hold') on
+    `map_name`, the battles sharded over the local devices; the summary dict. A ValueError naming
+    what is allowed, before anything compiles, for a map or policy that does not exist."""
+    from marl_cluster import parallel
+    from marl_cluster.sim import maps, rollout, scripted
+
+    if map_name not in maps.MAPS:
+        raise ValueError(f"map {map_name!r} is unknown; known maps: {', '.join(sorted(maps.MAPS))}")
+    controller = scripted.get_controller(policy, map_name)
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    scenario = maps.make_scenario(map_name)
+    devices = parallel.resolve_devices(None)
+    # whole batches of battles, a multiple of the device count; the last one is cut to size
+    batch = -(-min(chunk, episodes) // len(devices)) * len(devices)
+    play = rollout.make_play(scenario, controller, batch, frame_skip, devices=devices)
+    na = scenario.n_allies
+
+    def finals(key):
+        b = play(key)
+        return {"outcome": b.outcome, "allies_alive": b.alive[:, :na].sum(1),
+                "enemies_alive": b.alive[:, na:].sum(1)}
+
+    t0 = time.perf_counter()
+    r = play_in_batches(finals, episodes, batch, jax.random.PRNGKey(seed))
+    out = {"map": map_name, "policy": policy, "seed": seed, **summarize(r["outcome"], r["allies_alive"]),
+           "mean_enemies_alive": float(r["enemies_alive"].mean())}
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def group_policy_env(map_name: str, k: int, stance: str):
+    """The `ClusterEnv` a group-level scripted policy plays through: `k` K-means groups whose
+    members follow with `stance`, one battle per env (the evaluation vmaps them)."""
+    from marl_cluster.config import EnvConfig, SimConfig
+    from marl_cluster.env import ClusterEnv
+
+    # the smallest images: a scripted policy does not look at the observation
+    return ClusterEnv(EnvConfig(sim=SimConfig(map=map_name, n_battles=1), k=k, stance=stance, resolution=8))
+
+
+def evaluate_groups(map_name: str, episodes: int, k: int, stance: str, seed: int = 0, chunk: int = 500) -> dict:
+    """Play `control.group_scripted`'s policy for `map_name` through `ClusterEnv` (`k` K-means
+    groups, members following with `stance`); the summary dict. A ValueError for a map without
+    such a policy or a bad k or stance."""
+    from marl_cluster.control.group_scripted import GROUP_POLICIES
+
+    if map_name not in GROUP_POLICIES:
+        raise ValueError(f"map {map_name!r} has no group-level policy; maps with one: {sorted(GROUP_POLICIES)}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    env = group_policy_env(map_name, k, stance)
+    n = min(chunk, episodes)
+    play = make_env_play(env, group_actor(env, GROUP_POLICIES[map_name]), n)
+    t0 = time.perf_counter()
+    r = play_in_batches(lambda key: play(None, key), episodes, n, jax.random.PRNGKey(seed))
+    out = {"map": map_name, "policy": "groups", "k": k, "stance": stance, "seed": seed,
+           **summarize(r["outcome"], r["allies_alive"], r["return"])}
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+# ---------------------------------------------------------------------- trained policies
+_PLAYERS: dict = {}  # (trainer id, batch, deterministic) -> (trainer, jitted player): one compile per mode
+
+
+def _player(trainer, batch: int, deterministic: bool):
+    ident = (id(trainer), batch, deterministic)
+    if ident not in _PLAYERS or _PLAYERS[ident][0] is not trainer:
+        _PLAYERS[ident] = (trainer, make_evaluate(trainer, batch, deterministic))
+    return _PLAYERS[ident][1]
+
+
+def seed_variables(state, seed_index: int = 0) -> dict:
+    """One seed's network variables (`params`, and `batch_stats` where the network has them) from a
+    train state with a leading seed axis, copied to this host (process 0 evaluates alone)."""
+    from marl_cluster.distributed import host_copy
+
+    both = host_copy({"params": state.params, "batch_stats": state.batch_stats})
+    variables = jax.tree_util.tree_map(lambda a: a[seed_index], both)
+    return variables if variables["batch_stats"] else {"params": variables["params"]}
+
+
+def evaluate_policy(trainer, state, cfg, episodes: int, deterministic: bool = True, seed_index: int = 0) -> dict:
+    """One seed's policy (`seed_index` of the train state's seeds) over `episodes` battles from the
+    usual spawn, by the mode of its action distribution (`deterministic`) or sampling as in
+    training; the summary dict. The battles depend on `cfg.seed` only, so every seed, mode and
+    checkpoint of a run meets the same ones."""
+    variables = seed_variables(state, seed_index)
+    batch = min(episodes, 500)
+    play = _player(trainer, batch, deterministic)
+    r = play_in_batches(lambda key: play(variables, key), episodes, batch, jax.random.PRNGKey(10_000 + cfg.seed))
+    return {"map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": trainer.env.n_groups,
+            "seed_index": seed_index, "actions": "mode" if deterministic else "sampled",
+            **summarize(r["outcome"], r["allies_alive"], r["return"])}
+
+
+def mode_and_sampled(trainer, state, cfg, episodes: int, seed_index: int = 0) -> dict:
+    """{"mode": {EVAL_KEYS}, "sampled": {EVAL_KEYS}} of one seed's policy."""
+    out = {}
+    for mode, det in (("mode", True), ("sampled", False)):
+        e = evaluate_policy(trainer, state, cfg, episodes, det, seed_index)
+        out[mode] = {k: e[k] for k in EVAL_KEYS}
+    return out
+
+
+def evaluate_seeds(trainer, state, cfg, episodes: int, seeds=None) -> list[dict]:
+    """The run's seeds (`seeds`, default all) by the mode and by sampled actions:
+    [{"seed_index": s, "mode": {...}, "sampled": {...}}, ...] (the `EVAL_KEYS` of each)."""
+    return [{"seed_index": s, **mode_and_sampled(trainer, state, cfg, episodes, s)}
+            for s in (range(cfg.n_seeds) if seeds is None else seeds)]
+
+
+def evaluate_run(trainer, state, cfg, run_dir: str, episodes: int) -> dict:
+    """The evaluation `experiments.run` writes to eval.json when a run finishes: seed 0's final
+    policy by the mode of its actions (the top level: `evaluate_policy`'s summary and "update"),
+    "sampled" (the same policy sampling its actions), "best" (the best checkpoint by both, where it
+    is not the final one) and, for several seeds, "seeds" (`evaluate_seeds`). A best checkpoint
+    that cannot be read is reported in one line on stderr and left out."""
+    import sys
+
+    from marl_cluster.checkpoint import RunCheckpoints
+
+    summary = evaluate_policy(trainer, state, cfg, episodes, deterministic=True)
+    summary["update"] = int(np.max(np.asarray(state.update)))
+    # the mode of a briefly trained policy can behave very differently from its samples, so the
+    # sampled policy, the behaviour it was trained with, is evaluated too
+    sampled = evaluate_policy(trainer, state, cfg, episodes, deterministic=False)
+    summary["sampled"] = {k: sampled[k] for k in EVAL_KEYS}
+    if jax.process_count() == 1:  # a restore outside the other processes would wait for them
+        # PPO can lose a strategy it had found: the best checkpoint (by training win rate) too
+        reader = RunCheckpoints(run_dir)
+        try:
+            best_step = reader.best.latest_step()
+            if best_step is not None and best_step != summary["update"]:
+                try:
+                    _, best_state = reader.restore_best(state)
+                except (FileNotFoundError, RuntimeError) as e:
+                    print(f"warning: {e}; eval.json holds the final policy only", file=sys.stderr)
+                else:
+                    summary["best"] = {"update": int(best_step),
+                                       **mode_and_sampled(trainer, best_state, cfg, episodes)}
+        finally:
+            reader.close()
+    if cfg.n_seeds > 1:  # one seed is not a result: every seed's final policy, from the usual spawn
+        seed0 = {"seed_index": 0, "mode": {k: summary[k] for k in EVAL_KEYS}, "sampled": summary["sampled"]}
+        summary["seeds"] = [seed0] + evaluate_seeds(trainer, state, cfg, episodes, range(1, cfg.n_seeds))
+    return summary
+
+
+def save_policy_gif(trainer, state, cfg, path: str, seed_index: int = 0) -> None:
+    """One battle of a seed's policy (its mode) from the usual spawn, rendered to `path`."""
+    from marl_cluster.sim import render
+
+    variables = seed_variables(state, seed_index)
+    states, infos = record_policy_episode(trainer, variables, jax.random.PRNGKey(cfg.seed))
+    render.save_gif(path, trainer.env.scenario, states, infos, every=8, title=f"{cfg.env.sim.map} / trained")
+
+
+def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest", deterministic: bool = True,
+                       seed_index: int = 0) -> dict:
+    """One seed (`seed_index`) of a run directory's checkpoint (`latest` or `best`) over `episodes`
+    battles. A ValueError for a seed the run does not have or a run directory that cannot be read,
+    before anything compiles; FileNotFoundError / RuntimeError for a missing or unreadable checkpoint."""
+    from marl_cluster import runs
+
+    cfg = runs.load_config(run_dir)
+    if not 0 <= seed_index < cfg.n_seeds:
+        raise ValueError(f"--run-seed {seed_index} is out of range: the run has {cfg.n_seeds} seed(s), "
+                         f"so it is in [0, {cfg.n_seeds - 1}]")
+    cfg, trainer, state, step = runs.load_run(run_dir, which)
+    out = evaluate_policy(trainer, state, cfg, episodes, deterministic, seed_index)
+    out.update({"run": run_dir, "checkpoint": which, "update": step, "policy": "trained"})
+    return out
+
+
+def record_all_seeds(run_dir: str, episodes: int) -> list[dict]:
+    """Every seed of a run's latest checkpoint by the mode and sampled, recorded in the run's
+    eval.json under "seeds" (as a multi-seed `experiments.run` does when it finishes)."""
+    from marl_cluster import runs
+
+    cfg, trainer, state, step = runs.load_run(run_dir, "latest")
+    seeds = evaluate_seeds(trainer, state, cfg, episodes)
+    path = os.path.join(run_dir, "eval.json")
+    record = runs.read_json(path) if os.path.exists(path) else {}
+    if not isinstance(record, dict):
+        raise ValueError(f"{path} holds no evaluation record (a JSON object)")
+    if record.get("update", step) != step:
+        raise ValueError(f"{path} is of update {record['update']} but the latest checkpoint is update {step}")
+    record["seeds"] = seeds
+    runs.write_json(path, record)
+    return seeds

@@ -1,0 +1,201 @@
+"""Run directories: the config a run is built from, the directory it claims, and reading it back.
+
+A run directory (`experiments.run`) holds config.json, launch.json (the process count),
+metrics.csv, tb/, checkpoints/{latest,best}, curves.png, eval.json and eval.gif; a sweep directory
+(`experiments.sweep`) holds sweep.json and one run directory per configuration. Everything here
+that reads one of those files raises a ValueError naming the file and what is wrong with it,
+never a bare JSON, CSV or key error, so that a command line can print it as one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+
+# ---------------------------------------------------------------------- JSON files
+def write_json(path: str, obj, indent: int | None = 2) -> None:
+    """Write `obj` to `path` atomically: a reader sees the old file or the new one, never half."""
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=indent)
+    os.replace(tmp, path)
+
+
+def read_json(path: str, kind: type | None = dict):
+    """The JSON value in `path` (checked to be a `kind`, default an object); a ValueError naming the
+    file if it is missing, unreadable or not that."""
+    try:
+        with open(path) as f:
+            value = json.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{path} is missing") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} cannot be read: {e}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})") from None
+    if kind is not None and not isinstance(value, kind):
+        raise ValueError(f"{path} must hold a JSON {'object' if kind is dict else kind.__name__}, "
+                         f"got {type(value).__name__}")
+    return value
+
+
+def differences(old, new, prefix: str = "") -> list[str]:
+    """'field: old -> new' for every leaf in which two nested dicts differ (dotted names)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for key in sorted(set(old) | set(new)):
+            name = f"{prefix}{key}"
+            if key not in old or key not in new:
+                out.append(f"{name}: {old.get(key, '(absent)')!r} -> {new.get(key, '(absent)')!r}")
+            else:
+                out += differences(old[key], new[key], name + ".")
+        return out
+    return [] if old == new else [f"{prefix[:-1] if prefix.endswith('.') else prefix}: {old!r} -> {new!r}"]
+
+
+def claim_dir(out: str, name: str, ident: dict, resume: bool, what: str) -> None:
+    """Create `out` holding `ident` as `out/name`, refusing (ValueError) to mix two different
+    {what}s in one directory, to restart one without `resume`, or to resume one that is not there."""
+    path = os.path.join(out, name)
+    if os.path.exists(path):
+        held = read_json(path)
+        if held != ident:
+            diff = differences(held, ident)
+            shown = "; ".join(diff[:5]) + (f"; and {len(diff) - 5} more" if len(diff) > 5 else "")
+            raise ValueError(f"{out} holds a different {what} (its {name} differs: {shown}); "
+                             "pass the same settings again or choose another --out")
+        if not resume:
+            raise ValueError(f"{out} already holds this {what}; pass --resume to continue it or choose another --out")
+    elif resume:
+        raise ValueError(f"--resume: {out} holds no {what} (no {name})")
+    os.makedirs(out, exist_ok=True)
+    write_json(path, ident)
+
+
+# ---------------------------------------------------------------------- building a run's config
+def parse_count(text, flag: str) -> int:
+    """A positive count given as an int or a float literal ('3e5'); a ValueError naming `flag`."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"{flag} must be a number such as 300000 or 3e5, got {text!r}") from None
+    if not value >= 1 or value != int(value) or value == float("inf"):
+        raise ValueError(f"{flag} must be a whole number >= 1, got {text!r}")
+    return int(value)
+
+
+def build_config(map_name: str, preset: str = "fast", decomposition: str = "kmeans", k: int = 4,
+                 battles: int | None = None, seed: int = 0, seeds: int = 1, total_steps=None,
+                 updates_per_chunk: int | None = None, overrides=()):
+    """The validated `TrainConfig` a run is made from, as the command line gives it: the map's
+    defaults for the preset, then `overrides` ('FIELD=VALUE', dotted for nested fields, applied
+    first so that a tiny `total_steps` can follow a shorter `n_steps`), then the top-level flags.
+    A ValueError names the field and what it allows."""
+    from marl_cluster.config import override
+    from marl_cluster.env import default_train_config
+
+    kw = {} if battles is None else {"n_battles": battles}
+    cfg = default_train_config(map_name, preset, decomposition=decomposition, k=k, **kw)
+    top = {"seed": seed, "n_seeds": seeds}
+    if total_steps is not None:
+        top["total_steps"] = parse_count(total_steps, "--total-steps")
+    if updates_per_chunk is not None:
+        top["updates_per_chunk"] = updates_per_chunk
+    for item in overrides or ():
+        if "=" not in item:
+            raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        cfg = override(cfg, key.strip(), value.strip())
+    return dataclasses.replace(cfg, **top)
+
+
+def default_out(cfg) -> str:
+    """runs/MAP_DECOMPOSITION_kK_PRESET_seedS (k 'all' for the independent decomposition)."""
+    e = cfg.env
+    k = "all" if e.decomposition == "independent" else e.k
+    return os.path.join("runs", f"{e.sim.map}_{e.decomposition}_k{k}_{cfg.preset}_seed{cfg.seed}")
+
+
+def prepare_run_dir(out: str, cfg_dict: dict, resume: bool) -> None:
+    """Create the run directory with its config.json, refusing to mix two different runs in one."""
+    claim_dir(out, "config.json", cfg_dict, resume, "run")
+
+
+def check_launch(out: str, processes: int, resume: bool) -> None:
+    """A run resumes on the process count it started with (its battles are split that way)."""
+    path = os.path.join(out, "launch.json")
+    if resume and os.path.exists(path):
+        was = read_json(path).get("processes")
+        if not isinstance(was, int):
+            raise ValueError(f"{path} must hold {{\"processes\": N}}, got {was!r} for 'processes'")
+        if was != processes:
+            raise ValueError(f"--resume: {out} was started on {was} processes; resume it on {was}, not {processes}")
+
+
+def write_launch(out: str, processes: int) -> None:
+    """launch.json, the first time the run starts."""
+    path = os.path.join(out, "launch.json")
+    if not os.path.exists(path):
+        write_json(path, {"processes": processes}, indent=None)
+
+
+# ---------------------------------------------------------------------- reading a run back
+def load_config(run_dir: str):
+    """The `TrainConfig` of a run directory (its config.json); a ValueError if the directory holds no
+    run or the file does not describe a valid one."""
+    from marl_cluster.config import train_config_from_dict
+    from marl_cluster.env import check_config
+
+    if not os.path.isdir(run_dir):
+        raise ValueError(f"{run_dir} is not a directory")
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        raise ValueError(f"{run_dir} holds no run (no config.json)")
+    d = read_json(path)
+    try:
+        cfg = train_config_from_dict(d)
+        check_config(cfg.env)  # what depends on the map: the trainer would raise it after the restore
+        return cfg
+    except ValueError as e:
+        raise ValueError(f"{path} does not describe a valid run: {e}") from None
+    except (KeyError, TypeError, AttributeError) as e:
+        raise ValueError(f"{path} does not describe a run ({type(e).__name__}: {e}); "
+                         "it should be the config.json experiments.run wrote") from None
+
+
+def read_metrics(run_dir: str) -> list[dict]:
+    """The rows of a run directory's metrics.csv as floats (`metrics.read_csv`); a ValueError if the
+    file is missing or garbled."""
+    from marl_cluster import metrics
+
+    path = os.path.join(run_dir, "metrics.csv")
+    if not os.path.exists(path):
+        raise ValueError(f"{run_dir} holds no metrics.csv")
+    return metrics.read_csv(path)
+
+
+def load_run(run_dir: str, which: str = "latest"):
+    """(config, trainer, train state with a leading seed axis, update) of a run directory's `latest`
+    or `best` checkpoint, on this process's first device whatever layout it was saved from.
+    ValueError for a directory that holds no readable run; FileNotFoundError / RuntimeError for a
+    missing or unreadable checkpoint."""
+    import jax
+
+    from marl_cluster.agents.train import make_train
+    from marl_cluster.checkpoint import RunCheckpoints
+
+    if which not in ("latest", "best"):
+        raise ValueError(f"checkpoint must be 'latest' or 'best', got {which!r}")
+    cfg = load_config(run_dir)
+    trainer = make_train(cfg)
+    like = jax.eval_shape(jax.vmap(trainer.init), jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds))
+    one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    like = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=one), like)
+    ckpt = RunCheckpoints(run_dir)
+    try:
+        step, state = ckpt.restore_latest(like) if which == "latest" else ckpt.restore_best(like)
+    finally:
+        ckpt.close()
+    return cfg, trainer, state, step
