@@ -99,9 +99,10 @@ def measure_decision(map_name: str, batch: int, devices: int, resolution: int, k
 
     try:
         sim = SimConfig(map=map_name, n_battles=batch, n_enemies=45, frame_skip=frame_skip)
-    except ValueError:
+        env = ClusterEnv(EnvConfig(sim=sim, k=k, resolution=resolution))
+    except ValueError:  # a map too small for 45 enemies runs at its own enemy count
         sim = SimConfig(map=map_name, n_battles=batch, frame_skip=frame_skip)
-    env = ClusterEnv(EnvConfig(sim=sim, k=k, resolution=resolution))
+        env = ClusterEnv(EnvConfig(sim=sim, k=k, resolution=resolution))
     params = env.default_params()
     devs = parallel.resolve_devices(devices)
     parallel.check_divisible("batch", batch, len(devs))
