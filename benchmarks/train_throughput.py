@@ -83,8 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         m, p, k, b, d, buf = args.one.split(",")
         print(json.dumps(measure(m, p, int(k), int(b), int(d), buf, args.repeats)))
         return 0
-    from marl_cluster.config import PRESETS
-    from marl_cluster.config import BUFFER_NAMES
+    from marl_cluster.config import BUFFER_NAMES, PRESETS
     from marl_cluster.sim.maps import MAPS
 
     if args.map not in MAPS:
