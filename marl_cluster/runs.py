@@ -176,6 +176,17 @@ def read_metrics(run_dir: str) -> list[dict]:
     return metrics.read_csv(path)
 
 
+_TRAINERS: dict = {}  # config -> trainer: the checkpoints of one run share one compiled evaluation
+
+
+def _trainer(cfg, make_train):
+    if cfg not in _TRAINERS:
+        if len(_TRAINERS) >= 4:
+            _TRAINERS.pop(next(iter(_TRAINERS)))
+        _TRAINERS[cfg] = make_train(cfg)
+    return _TRAINERS[cfg]
+
+
 def load_run(run_dir: str, which: str = "latest"):
     """(config, trainer, train state with a leading seed axis, update) of a run directory's `latest`
     or `best` checkpoint, on this process's first device whatever layout it was saved from.
@@ -189,7 +200,7 @@ def load_run(run_dir: str, which: str = "latest"):
     if which not in ("latest", "best"):
         raise ValueError(f"checkpoint must be 'latest' or 'best', got {which!r}")
     cfg = load_config(run_dir)
-    trainer = make_train(cfg)
+    trainer = _trainer(cfg, make_train)
     like = jax.eval_shape(jax.vmap(trainer.init), jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds))
     one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     like = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=one), like)

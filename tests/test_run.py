@@ -1,16 +1,23 @@
-"""The training CLI end to end on a tiny budget: artefacts, resume equality, bad input."""
+"""The training CLI end to end on a tiny budget: artefacts, eval.json, resume equality, bad input."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
 import os
+import shutil
 
 import numpy as np
 import pytest
 
-from experiments import run
+from experiments import evaluate, run
+from marl_cluster import evaluation
 
+# 8 battles x 2 updates of 4 decisions per chunk, 2 chunks. 8 battles cannot finish the 100
+# episodes a seed needs before its win rate may judge a checkpoint (metrics.WinWindow) in 16
+# decisions, so the best checkpoint is always the first one (update 2) and differs from the last (4).
 TINY = ["hill", "--preset", "smoke", "--battles", "8", "--total-steps", "128", "--updates-per-chunk", "2",
         "--set", "n_steps=4", "--set", "n_minibatches=2", "--eval-episodes", "6", "--target-win-rate", "2"]
 
@@ -20,21 +27,20 @@ def rows_of(path):
         return [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")} for r in csv.DictReader(f)]
 
 
-def latest_params(run_dir):
-    import jax
+def read_eval(run_dir):
+    with open(os.path.join(run_dir, "eval.json")) as f:
+        return json.load(f)
 
-    from marl_cluster.agents.train import make_train
-    from marl_cluster.checkpoint import RunCheckpoints
-    from marl_cluster.config import train_config_from_dict
 
-    with open(os.path.join(run_dir, "config.json")) as f:
-        cfg = train_config_from_dict(json.load(f))
-    tr = make_train(cfg)
-    like = jax.eval_shape(jax.vmap(tr.init), jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds))
-    ck = RunCheckpoints(run_dir)
-    step, state = ck.restore_latest(like)
-    ck.close()
-    return step, state
+def corrupt(directory):
+    for root, _, files in os.walk(directory):
+        for f in files:
+            with open(os.path.join(root, f), "wb") as fh:
+                fh.write(b"garbage")
+
+
+def last_json(capsys):
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
 @pytest.fixture(scope="module")
@@ -44,42 +50,111 @@ def full_run(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def split_run(tmp_path_factory):
+    """The same run in two invocations (--max-chunks 1, then --resume), its best checkpoint
+    (update 2) made unreadable in between: (run directory, the second invocation's stderr)."""
+    out = str(tmp_path_factory.mktemp("runs") / "split")
+    assert run.main(TINY + ["--out", out, "--max-chunks", "1", "--no-gif"]) == 0
+    assert [int(r["update"]) for r in rows_of(os.path.join(out, "metrics.csv"))] == [2]
+    corrupt(os.path.join(out, "checkpoints", "best"))
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert run.main(TINY + ["--out", out, "--resume", "--no-gif"]) == 0
+    return out, err.getvalue()
+
+
 def test_cli_writes_every_artefact(full_run):
-    for name in ("config.json", "metrics.csv", "curves.png", "eval.json", "eval.gif"):
-        assert os.path.exists(os.path.join(full_run, name)), name
+    for name in ("config.json", "metrics.csv", "curves.png", "eval.json", "eval.gif", "launch.json"):
+        assert os.path.getsize(os.path.join(full_run, name)) > 0, name
     assert any(f.startswith("events") for f in os.listdir(os.path.join(full_run, "tb")))
     assert os.listdir(os.path.join(full_run, "checkpoints", "latest"))
     rows = rows_of(os.path.join(full_run, "metrics.csv"))
     assert [int(r["update"]) for r in rows] == [2, 4]
-    ev = json.load(open(os.path.join(full_run, "eval.json")))
-    assert ev["episodes"] == 6 and 0.0 <= ev["win_rate"] <= 1.0 and len(ev["win_rate_ci95"]) == 2
-    assert ev["actions"] == "mode" and ev["update"] == 4 and 0.0 <= ev["sampled"]["win_rate"] <= 1.0
-    if "best" in ev:  # only when the best chunk was not the last
-        assert ev["best"]["update"] == 2 and set(ev["best"]) == {"update", "mode", "sampled"}
+    assert [int(r["env_steps"]) for r in rows] == [64, 128]
 
 
-def test_resume_reaches_the_same_parameters(full_run, tmp_path):
+def test_eval_json_counts_agree_with_its_episodes(full_run):
+    """Every evaluated battle ends (the evaluation plays to the time limit), each rate is a count
+    out of the 6 episodes, and the interval is the Wilson interval of the wins."""
+    ev = read_eval(full_run)
+    assert ev["episodes"] == 6 and ev["actions"] == "mode" and ev["update"] == 4 and ev["stopped"] == "budget spent"
+    for e in (ev, ev["sampled"], ev["best"]["mode"], ev["best"]["sampled"]):
+        assert set(evaluation.EVAL_KEYS) <= set(e)
+        counts = [e[k] * 6 for k in ("win_rate", "loss_rate", "timeout_rate")]
+        np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
+        assert sum(round(c) for c in counts) == 6
+        assert e["win_rate_ci95"] == pytest.approx(list(evaluation.wilson_interval(round(counts[0]), 6)))
+
+
+def test_the_best_checkpoint_is_evaluated_when_it_is_not_the_last(full_run, capsys):
+    """eval.json's "best" is update 2's checkpoint: `experiments.evaluate --checkpoint best` plays
+    the same battles with it and gets the same figures, and the latest checkpoint is a different
+    policy from it (otherwise "best" would say nothing about update 2)."""
+    ev = read_eval(full_run)
+    assert ev["best"]["update"] == 2 and set(ev["best"]) == {"update", "mode", "sampled"}
+    assert evaluate.main([full_run, "--episodes", "6", "--checkpoint", "best"]) == 0
+    best = last_json(capsys)
+    assert best["update"] == 2 and best["checkpoint"] == "best"
+    assert {k: best[k] for k in evaluation.EVAL_KEYS} == ev["best"]["mode"]
+    from marl_cluster import runs
+
+    _, _, latest, s4 = runs.load_run(full_run, "latest")
+    _, _, first, s2 = runs.load_run(full_run, "best")
     import jax
 
-    out = str(tmp_path / "split")
-    assert run.main(TINY + ["--out", out, "--max-chunks", "1", "--no-gif"]) == 0
-    assert [int(r["update"]) for r in rows_of(os.path.join(out, "metrics.csv"))] == [2]
-    assert run.main(TINY + ["--out", out, "--resume", "--no-gif"]) == 0
-    assert rows_of(os.path.join(out, "metrics.csv")) == rows_of(os.path.join(full_run, "metrics.csv"))
+    assert (s4, s2) == (4, 2)
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(latest.params),
+                                                        jax.tree_util.tree_leaves(first.params)))
+
+
+def test_wilson_interval_by_hand():
+    """p = 0: the upper end is z^2 / (n + z^2); 5 of 10: 0.5 -+ z sqrt(0.025 + z^2/400) / (1 + z^2/10)."""
+    z2 = 1.96**2
+    assert evaluation.wilson_interval(0, 10) == pytest.approx((0.0, z2 / (10 + z2)))
+    assert evaluation.wilson_interval(0, 10)[1] == pytest.approx(0.27754, abs=1e-5)
+    assert evaluation.wilson_interval(5, 10) == pytest.approx((0.23659, 0.76341), abs=1e-5)
+    assert evaluation.wilson_interval(10, 10) == pytest.approx((10 / (10 + z2), 1.0))
+    assert evaluation.wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_resume_reaches_the_same_run_despite_an_unreadable_best(full_run, split_run):
+    """Stopped after one chunk and resumed, a run writes the same metrics and reaches the same
+    parameters and best step; its best checkpoint, made unreadable meanwhile, costs one warning
+    line and eval.json's "best", not the evaluation."""
+    import jax
+
+    from marl_cluster import runs
     from marl_cluster.checkpoint import RunCheckpoints
 
-    # the best checkpoint too: a resumed run replays its metrics instead of forgetting the best so far
+    out, stderr = split_run
+    assert rows_of(os.path.join(out, "metrics.csv")) == rows_of(os.path.join(full_run, "metrics.csv"))
     bests = []
     for d in (full_run, out):
         ck = RunCheckpoints(d)
         bests.append(ck.best.latest_step())
         ck.close()
-    assert bests[0] == bests[1]
-    s1, a = latest_params(full_run)
-    s2, b = latest_params(out)
+    assert bests == [2, 2]  # a resumed run replays its metrics instead of forgetting the best so far
+    _, _, a, s1 = runs.load_run(full_run)
+    _, _, b, s2 = runs.load_run(out)
     assert s1 == s2 == 4
     for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    warnings = [line for line in stderr.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "checkpoints/best/2 is unreadable" in warnings[0], stderr[-2000:]
+    assert "Traceback" not in stderr
+    ev, full = read_eval(out), read_eval(full_run)
+    assert "best" not in ev and ev["update"] == 4
+    assert {k: ev[k] for k in evaluation.EVAL_KEYS} == {k: full[k] for k in evaluation.EVAL_KEYS}
+
+
+def test_resume_with_a_corrupt_latest_checkpoint_is_an_error(split_run, tmp_path, capsys):
+    out = str(tmp_path / "c")
+    shutil.copytree(split_run[0], out)
+    corrupt(os.path.join(out, "checkpoints", "latest"))
+    assert run.main(TINY + ["--out", out, "--resume", "--no-gif"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "is unreadable" in err[-1] and err[-1].startswith("error: ")
 
 
 def test_refuses_to_mix_runs_and_bad_input(full_run, tmp_path, capsys):
@@ -92,51 +167,59 @@ def test_refuses_to_mix_runs_and_bad_input(full_run, tmp_path, capsys):
     assert "different run" in err and "env.k: 4 -> 3" in err
     with pytest.raises(SystemExit):
         run.main(TINY + ["--out", str(tmp_path / "none"), "--resume"])
+    assert "holds no run" in capsys.readouterr().err
     for bad, field in ((["--k", "99"], "k"), (["--preset", "huge"], "preset"), (["--set", "lr=-1"], "lr"),
-                       (["--set", "n_minibatches=7"], "n_minibatches"), (["--set", "nope=1"], "nope")):
+                       (["--set", "n_minibatches=7"], "n_minibatches"), (["--set", "nope=1"], "nope"),
+                       (["--total-steps", "lots"], "--total-steps"), (["--eval-episodes", "0"], "--eval-episodes")):
         with pytest.raises(SystemExit):
             run.main(TINY + ["--out", str(tmp_path / "bad")] + bad)
-        assert field in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert field in err and len(err.strip().splitlines()) == 1, err
 
 
-def test_resume_with_a_corrupt_checkpoint_is_an_error(tmp_path):
-    out = str(tmp_path / "c")
-    assert run.main(TINY + ["--out", out, "--max-chunks", "1", "--no-gif", "--eval-episodes", "2"]) == 0
-    latest = os.path.join(out, "checkpoints", "latest")
-    for root, _, files in os.walk(latest):
-        for f in files:
-            with open(os.path.join(root, f), "wb") as fh:
-                fh.write(b"garbage")
-    assert run.main(TINY + ["--out", out, "--resume", "--no-gif"]) == 2
+@pytest.mark.parametrize("name, text, message", [
+    ("config.json", "{not json", "config.json is not valid JSON"),
+    ("metrics.csv", "seed,update\n0,two\n", "metrics.csv is not a metrics file"),
+    ("metrics.csv", "seed,update,env_steps,episodes,win_rate\n0,2,64,1,abc\n", "line 2: win_rate is 'abc'"),
+    ("launch.json", "[1, 2]", "launch.json must hold a JSON object"),
+])
+def test_resume_over_a_garbled_run_file_is_one_line(full_run, tmp_path, capsys, name, text, message):
+    """--resume stops on a garbled file of the run directory, naming it, before anything compiles."""
+    out = tmp_path / "g"
+    out.mkdir()
+    shutil.copy(os.path.join(full_run, "config.json"), out / "config.json")
+    (out / name).write_text(text)
+    with pytest.raises(SystemExit) as e:
+        run.main(TINY + ["--out", str(out), "--resume"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
 
 
-def test_evaluate_a_saved_run(full_run, capsys):
-    from experiments import evaluate
-
-    assert evaluate.main([full_run, "--episodes", "4"]) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["policy"] == "trained" and out["episodes"] == 4 and out["update"] == 4
-    assert evaluate.main([full_run, "--episodes", "4", "--checkpoint", "best"]) == 0
+def test_evaluate_a_saved_run_reproduces_eval_json(full_run, capsys):
+    assert evaluate.main([full_run, "--episodes", "6"]) == 0
+    out = last_json(capsys)
+    assert out["policy"] == "trained" and out["episodes"] == 6 and out["update"] == 4 and out["checkpoint"] == "latest"
+    ev = read_eval(full_run)
+    assert {k: out[k] for k in evaluation.EVAL_KEYS} == {k: ev[k] for k in evaluation.EVAL_KEYS}
 
 
 def test_every_seed_is_evaluated(tmp_path, capsys):
     """A multi-seed run evaluates every seed; `experiments.evaluate --all-seeds` and `--run-seed`
     reproduce those figures from the checkpoint (same battles, same policy)."""
-    from experiments import evaluate
-
     out = str(tmp_path / "two")
     assert run.main(TINY + ["--out", out, "--seeds", "2", "--no-gif", "--eval-episodes", "4"]) == 0
-    ev = json.load(open(os.path.join(out, "eval.json")))
+    ev = read_eval(out)
     assert [s["seed_index"] for s in ev["seeds"]] == [0, 1]
-    assert ev["seeds"][0]["mode"]["win_rate"] == ev["win_rate"]
+    assert ev["seeds"][0]["mode"] == {k: ev[k] for k in evaluation.EVAL_KEYS}
     assert ev["seeds"][0]["sampled"] == ev["sampled"]
     capsys.readouterr()
     assert evaluate.main([out, "--episodes", "4", "--run-seed", "1"]) == 0
-    one = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert one["seed_index"] == 1 and one["mean_return"] == ev["seeds"][1]["mode"]["mean_return"]
+    one = last_json(capsys)
+    assert one["seed_index"] == 1 and {k: one[k] for k in evaluation.EVAL_KEYS} == ev["seeds"][1]["mode"]
     before = ev["seeds"]
     assert evaluate.main([out, "--episodes", "4", "--all-seeds"]) == 0
-    assert json.load(open(os.path.join(out, "eval.json")))["seeds"] == before
+    assert read_eval(out)["seeds"] == before
     with pytest.raises(SystemExit):
         evaluate.main([out, "--run-seed", "2"])
     assert "--run-seed 2 is out of range: the run has 2 seed(s)" in capsys.readouterr().err

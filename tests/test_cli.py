@@ -1,0 +1,179 @@
+"""Bad input to the command lines ends in one line naming what is wrong, never a traceback; and the
+files they read back (run and sweep directories) are checked as they are read."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from experiments import evaluate, lanes, replay, report, sweep
+from marl_cluster import evaluation, metrics, runs, summaries
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def one_line_error(capsys, call, *args) -> str:
+    """Run `call(argv)`, expecting exit status 2 (returned or raised); its stderr, checked to be one line."""
+    try:
+        status = call(list(args))
+    except SystemExit as e:
+        status = e.code
+    err = capsys.readouterr().err.strip()
+    assert status == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("main", [evaluate.main, replay.main])
+def test_a_map_without_a_reference_strategy(capsys, main, tmp_path):
+    err = one_line_error(capsys, main, "skirmish", "--policy", "reference", *(
+        ["--out", str(tmp_path / "x.gif")] if main is replay.main else []))
+    assert "map 'skirmish' has no reference strategy; maps with one: ['defense', 'flat', 'hill']" in err
+    assert not (tmp_path / "x.gif").exists()
+
+
+def test_the_evaluation_names_a_missing_reference_before_compiling():
+    with pytest.raises(ValueError, match="no reference strategy"):
+        evaluation.evaluate_scripted("skirmish", "reference", 4)
+    with pytest.raises(ValueError, match="unknown; allowed: blob, reference, hold"):
+        evaluation.evaluate_scripted("hill", "rush", 4)
+    with pytest.raises(ValueError, match="map 'nowhere' is unknown"):
+        evaluation.evaluate_scripted("nowhere", "blob", 4)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["nowhere"], "map 'nowhere' is unknown and not a run directory; known maps:"),
+    (["hill", "--policy", "rush"], "--policy 'rush' is unknown; allowed: blob, reference, hold, groups"),
+    (["hill", "--episodes", "0"], "--episodes must be >= 1, got 0"),
+    (["hill", "--frame-skip", "0"], "--frame-skip must be >= 1"),
+    (["flat", "--policy", "groups"], "map 'flat' has no group-level policy; maps with one: ['hill']"),
+    (["hill", "--policy", "groups", "--k", "99"], "k must be an integer in [1, 45], got 99"),
+    (["hill", "--policy", "groups", "--stance", "hold"], "stance must be one of"),
+])
+def test_evaluate_bad_arguments(capsys, args, message):
+    assert message in one_line_error(capsys, evaluate.main, *args)
+
+
+def test_replay_bad_arguments_and_a_replay(capsys, tmp_path):
+    assert "--every must be >= 1" in one_line_error(capsys, replay.main, "hill", "--every", "0")
+    assert "does not exist" in one_line_error(capsys, replay.main, "hill", "--out", str(tmp_path / "no" / "x.gif"))
+    out = tmp_path / "s.gif"
+    assert replay.main(["skirmish", "--policy", "blob", "--out", str(out), "--every", "16"]) == 0
+    assert out.stat().st_size > 0 and f"wrote {out}" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("config, message", [
+    ("{not json", "config.json is not valid JSON (Expecting property name enclosed in double quotes at line 1"),
+    ("[]", "config.json must hold a JSON object, got list"),
+    ('{"env": 3}', "does not describe a valid run: config 'env' must be a mapping"),
+    ('{"env": {"sim": {"map": "nowhere"}}}', "does not describe a valid run:"),
+    ('{"n_steps": "many"}', "does not describe a valid run: TrainConfig.n_steps must be an integer"),
+])
+def test_a_garbled_config_json_in_a_run_directory(capsys, tmp_path, config, message):
+    (tmp_path / "config.json").write_text(config)
+    assert message in one_line_error(capsys, evaluate.main, str(tmp_path), "--episodes", "2")
+    assert message in one_line_error(capsys, lanes.main, str(tmp_path))
+
+
+def test_a_directory_without_a_run(capsys, tmp_path):
+    assert "holds no run (no config.json)" in one_line_error(capsys, evaluate.main, str(tmp_path))
+    with pytest.raises(ValueError, match="is not a directory"):
+        runs.load_config(str(tmp_path / "none"))
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "its header lacks seed, update, env_steps, episodes, win_rate"),
+    ("seed,update,env_steps,episodes,win_rate\n0,2,64,3,0.5\n0,4,128,x,0.5\n", "line 3: episodes is 'x', not a number"),
+    ("seed,update,env_steps,episodes,win_rate\n0,2,64,3\n", "line 2: 5 columns expected"),
+    ("seed,update,env_steps,episodes,win_rate\n0,2,64,3,0.5,9\n", "line 2: 5 columns expected"),
+])
+def test_a_garbled_metrics_csv(tmp_path, text, message):
+    path = tmp_path / "metrics.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match="metrics.csv") as e:
+        metrics.read_csv(str(path))
+    assert message in str(e.value)
+    with pytest.raises(ValueError, match="metrics.csv"):
+        metrics.MetricsCSV(str(path), resume_update=2)  # a resumed run refuses it before appending
+    assert path.read_text() == text
+
+
+def test_a_good_metrics_csv_resumes_as_written(tmp_path):
+    path = tmp_path / "metrics.csv"
+    rows = [dict.fromkeys(metrics.COLUMNS, 0) | {"update": u, "win_rate": float("nan")} for u in (2, 4, 6)]
+    m = metrics.MetricsCSV(str(path))
+    m.write(rows)
+    metrics.MetricsCSV(str(path), resume_update=4)
+    got = metrics.read_csv(str(path))
+    assert [r["update"] for r in got] == [2, 4] and all(r["win_rate"] != r["win_rate"] for r in got)
+
+
+def fake_sweep(d, metrics_text: str, sweep_json: str | None = None):
+    """A sweep directory on skirmish whose one configuration, kmeans_k2, finished (sweep_run.json)
+    with `metrics_text` as its metrics.csv."""
+    config = {"name": "kmeans_k2", "decomposition": "kmeans", "k": 2}
+    ident = {"map": "skirmish", "configurations": [config], "seeds": 1, "seed": 0, "total_steps": 64,
+             "battles": 8, "preset": "smoke", "set": [], "updates_per_chunk": 1, "eval_episodes": 4}
+    (d / "sweep.json").write_text(sweep_json if sweep_json is not None else json.dumps(ident))
+    (d / "summary.csv").write_text("config\n")
+    run_dir = d / "kmeans_k2"
+    run_dir.mkdir()
+    (run_dir / "sweep_run.json").write_text(json.dumps({"wall_s": 1.0, "peak_rss_mb": 1.0, "groups": 2}))
+    (run_dir / "metrics.csv").write_text(metrics_text)
+    return [config]
+
+
+def test_a_garbled_file_in_a_sweep_directory(capsys, tmp_path):
+    d = tmp_path / "sk"
+    d.mkdir()
+    configs = fake_sweep(d, "seed,update\n0,two\n")
+    with pytest.raises(ValueError, match="kmeans_k2/metrics.csv is not a metrics file"):
+        summaries.write_outputs(str(d), configs, None, "skirmish")
+    out = str(tmp_path / "docs")
+    err = one_line_error(capsys, report.main, str(d), "--out", out)
+    assert err.startswith("error: ") and "kmeans_k2/metrics.csv is not a metrics file" in err
+    (d / "kmeans_k2" / "sweep_run.json").write_text('{"wall_s": 1.0}')
+    cols = ",".join(metrics.COLUMNS)
+    (d / "kmeans_k2" / "metrics.csv").write_text(cols + "\n" + ",".join(["1"] * len(metrics.COLUMNS)) + "\n")
+    err = one_line_error(capsys, report.main, str(d), "--out", out)
+    assert "sweep_run.json or eval.json lacks 'groups'" in err
+    (d / "sweep.json").write_text("{")
+    assert "sweep.json is not valid JSON" in one_line_error(capsys, report.main, str(d), "--out", out)
+    (d / "sweep.json").write_text("{}")
+    assert "sweep.json lacks 'map'" in one_line_error(capsys, report.main, str(d), "--out", out)
+
+
+def test_a_garbled_lanes_json(capsys, tmp_path):
+    d = tmp_path / "sk"
+    d.mkdir()
+    fake_sweep(d, ",".join(metrics.COLUMNS) + "\n" + ",".join(["1"] * len(metrics.COLUMNS)) + "\n")
+    lanes_dir = tmp_path / "l"
+    lanes_dir.mkdir()
+    (lanes_dir / "lanes.json").write_text('{"map": "defense"}')
+    err = one_line_error(capsys, report.main, str(d), "--lanes", str(lanes_dir), "--out", str(tmp_path / "docs"))
+    assert "l/lanes.json lacks 'runs'" in err
+    (lanes_dir / "lanes.json").write_text("\x00\x01")
+    err = one_line_error(capsys, report.main, str(d), "--lanes", str(lanes_dir), "--out", str(tmp_path / "docs"))
+    assert "lanes.json is not valid JSON" in err
+
+
+def test_sweep_over_a_garbled_sweep_json(capsys, tmp_path):
+    d = tmp_path / "sk"
+    d.mkdir()
+    (d / "sweep.json").write_text("not json")
+    args = ["skirmish", "--k", "2", "--preset", "smoke", "--seeds", "1", "--out", str(d)]
+    assert "sweep.json is not valid JSON" in one_line_error(capsys, sweep.main, *args, "--resume")
+    assert "--total-steps must be a number" in one_line_error(capsys, sweep.main, *args, "--total-steps", "x")
+
+
+def test_help_prints_only_the_usage():
+    """No command prints anything before its own output (no import noise), and --help works."""
+    for name in ("run", "evaluate", "replay", "sweep", "lanes", "report"):
+        p = subprocess.run([sys.executable, "-m", f"experiments.{name}", "--help"], cwd=ROOT, capture_output=True,
+                           text=True, timeout=300)
+        assert p.returncode == 0 and p.stdout.startswith("usage: python -m experiments."), (name, p.stdout[:300])
+        assert p.stderr == "", (name, p.stderr)
