@@ -1,4 +1,6 @@
-"""GAE and PPO pieces against hand-computed values; network shapes and masking; a trainer smoke run."""
+"""GAE and the PPO losses against hand-computed values and a reference loop; the network's masking
+and gradients; the trainer's stages (minibatches, one optimiser step, determinism); and tiny runs
+that must learn."""
 
 from __future__ import annotations
 
@@ -10,8 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from marl_cluster.agents import networks, ppo
+from marl_cluster.agents import networks, ppo, train
 from marl_cluster.control.observe import Observation
+from marl_cluster.env import default_train_config
 
 
 def test_gae_hand_computed():
@@ -29,6 +32,33 @@ def test_gae_hand_computed():
     a0 = d0 + g * lam * a1
     np.testing.assert_allclose(adv[:, 0], [a0, a1, a2], rtol=1e-6)
     np.testing.assert_allclose(target[:, 0], np.array([a0, a1, a2]) + np.array([0.5, 1.0, 1.5]), rtol=1e-6)
+
+
+def gae_reference(r, v, d, last, gamma, lam):
+    """GAE by its definition, one battle and one step at a time."""
+    t_len, n_b = r.shape
+    adv = np.zeros_like(r)
+    for b in range(n_b):
+        running = 0.0
+        for t in reversed(range(t_len)):
+            next_v = last[b] if t == t_len - 1 else v[t + 1, b]
+            live = 0.0 if d[t, b] else 1.0
+            delta = r[t, b] + gamma * next_v * live - v[t, b]
+            running = delta + gamma * lam * live * running
+            adv[t, b] = running
+    return adv
+
+
+def test_gae_matches_the_reference_loop():
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=(9, 5)).astype(np.float32)
+    v = rng.normal(size=(9, 5)).astype(np.float32)
+    d = rng.random((9, 5)) < 0.25
+    last = rng.normal(size=5).astype(np.float32)
+    adv, target = ppo.compute_gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(d), jnp.asarray(last), 0.97, 0.9)
+    want = gae_reference(r, v, d, last, 0.97, 0.9)
+    np.testing.assert_allclose(adv, want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(target, want + v, rtol=1e-5, atol=1e-5)
 
 
 def test_policy_loss_clips_and_masks():
@@ -60,14 +90,28 @@ def fake_obs(key, g=4, r=16, u=12, mask=None):
 
 
 @pytest.mark.parametrize("preset", ["smoke", "fast"])
-def test_network_output_shapes(preset):
+def test_every_parameter_shapes_the_output(preset):
+    """Every weight gets a gradient from the policy's and the critic's outputs, and a group's
+    move depends on its own image: no layer is cut off from the output."""
     cfg = networks.PRESETS[preset]
     net = networks.ActorCritic(cfg)
     obs = fake_obs(jax.random.PRNGKey(0), r=cfg.resolution)
     variables = net.init(jax.random.PRNGKey(1), obs)
     logits, value = net.apply(variables, obs)
     assert logits.shape == (4, 4) and value.shape == ()
-    assert np.all(np.abs(np.asarray(logits)) <= 1.0)
+    w = jax.random.normal(jax.random.PRNGKey(2), logits.shape)
+
+    def out(params):
+        lg, v = net.apply({"params": params}, obs)
+        return (lg * w).sum() + v
+
+    grads = jax.grad(out)(variables["params"])
+    dead = [jax.tree_util.keystr(p) for p, g in jax.tree_util.tree_leaves_with_path(grads)
+            if not np.any(np.asarray(g) != 0)]
+    assert not dead, dead
+    moved = obs.replace(local=obs.local.at[2].set(jnp.flip(obs.local[2], axis=0)))
+    l2, _ = net.apply(variables, moved)
+    assert float(jnp.abs(l2[2] - logits[2]).max()) > 1e-4
 
 
 def test_paper_preset_is_table_1_with_batch_norm():
@@ -100,56 +144,6 @@ def test_a_dead_groups_input_changes_nothing():
     assert np.all(np.asarray(l1[1]) == 0.0)
 
 
-def test_trainer_smoke_run_updates_parameters():
-    from marl_cluster.agents.train import make_train
-    from marl_cluster.env import default_train_config
-
-    cfg = default_train_config("hill", "smoke", n_battles=8, k=3)
-    cfg = dataclasses.replace(cfg, n_steps=4, total_steps=8 * 4 * 2, updates_per_chunk=2, n_minibatches=2)
-    tr = make_train(cfg)
-    ts0 = jax.jit(tr.init)(jax.random.PRNGKey(0))
-    ts1, m = jax.jit(tr.chunk)(ts0)
-    assert int(ts1.update) == 2 and bool(m.params_finite.all())
-    for x in (m.policy_loss, m.value_loss, m.entropy):
-        assert np.isfinite(np.asarray(x)).all()
-    moved = jax.tree_util.tree_map(lambda a, b: float(jnp.abs(a - b).max()), ts0.params, ts1.params)
-    assert max(jax.tree_util.tree_leaves(moved)) > 0
-
-
-@pytest.mark.parametrize(
-    "kwargs, field",
-    [({"preset": "huge"}, "preset"), ({"lr": -1e-3}, "lr"), ({"n_minibatches": 7}, "n_minibatches"),
-     ({"total_steps": 10}, "total_steps")],
-)
-def test_bad_train_config_names_the_field(kwargs, field):
-    from marl_cluster.env import default_train_config
-
-    base = default_train_config("hill", "smoke", n_battles=8)
-    with pytest.raises(ValueError, match=field):
-        dataclasses.replace(base, **kwargs)
-
-
-def test_smoke_training_learns_the_skirmish():
-    """On the trivial skirmish map (6 allies walk to 3 holding enemies) the win rate rises clearly
-    above the untrained policy's within a few updates."""
-    from marl_cluster.agents.train import make_train
-    from marl_cluster.env import default_train_config
-
-    # stance "move": with attack_move the members fight on their own and an untrained policy
-    # already wins 93 % here, leaving nothing for PPO to learn
-    cfg = default_train_config("skirmish", "smoke", n_battles=64, k=2, stance="move")
-    cfg = dataclasses.replace(cfg, n_steps=16, total_steps=64 * 16 * 20, updates_per_chunk=5, n_minibatches=4,
-                              lr=1e-3)
-    tr = make_train(cfg)
-    ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
-    chunk = jax.jit(tr.chunk)
-    rates = []
-    for _ in range(4):
-        ts, m = chunk(ts)
-        rates.append(float(m.wins.sum()) / max(float(m.episodes.sum()), 1.0))
-    assert rates[-1] >= 0.6 and rates[-1] >= rates[0] + 0.3, rates
-
-
 def test_patch_conv_equals_a_valid_strided_conv():
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 16, 16, 3))
     patch = networks.PatchConv(5, 4)
@@ -161,14 +155,146 @@ def test_patch_conv_equals_a_valid_strided_conv():
         patch.init(jax.random.PRNGKey(1), x[:, :15, :15])
 
 
+# ------------------------------------------------------------------------------- the trainer's stages
+
+N_BATTLES, N_STEPS, N_MB = 8, 4, 2
+
+
+def tiny_config(buffer="images", **kw):
+    cfg = default_train_config("hill", "smoke", n_battles=N_BATTLES, k=3)
+    return dataclasses.replace(cfg, n_steps=N_STEPS, total_steps=N_BATTLES * N_STEPS * 2, updates_per_chunk=2,
+                               n_minibatches=N_MB, buffer=buffer, **kw)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """A smoke-sized trainer, its initial state and its jitted stages, shared by the tests below."""
+    tr = train.make_train(tiny_config())
+    parts = tr.parts
+    state = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    batch = jax.jit(lambda s: train.advantages(parts, train.rollout(parts, s)))(state)
+    return tr, state, batch, jax.jit(tr.update)
+
+
+def test_minibatches_hold_every_battle_and_step_once_per_epoch(tiny):
+    tr, _, _, _ = tiny
+    t, b = np.meshgrid(np.arange(N_STEPS), np.arange(N_BATTLES), indexing="ij")  # [T, B]
+    tag = jnp.asarray(t * 1000 + b, jnp.float32)
+    batch = train.Batch(source={"t": jnp.asarray(t), "b": jnp.asarray(b)}, raw_action=tag[..., None, None],
+                        log_prob=tag[..., None], value=tag, advantage=tag, target=tag)
+    mbs = train.minibatches(tr.parts, batch, jax.random.PRNGKey(5))
+    assert mbs.value.shape == (N_MB, N_BATTLES * N_STEPS // N_MB)
+    seen = np.asarray(mbs.source["t"]) * 1000 + np.asarray(mbs.source["b"])
+    # every field of a sample comes from the same (step, battle)
+    for field in (mbs.value, mbs.advantage, mbs.target, mbs.log_prob[..., 0], mbs.raw_action[..., 0, 0]):
+        np.testing.assert_array_equal(np.asarray(field), seen)
+    assert sorted(seen.ravel().tolist()) == sorted(np.asarray(tag).ravel().astype(int).tolist())
+    for j in range(N_MB):  # each minibatch holds every battle, N_STEPS / N_MB steps of each
+        counts = np.bincount(np.asarray(mbs.source["b"][j]), minlength=N_BATTLES)
+        assert np.all(counts == N_STEPS // N_MB), counts
+    other = train.minibatches(tr.parts, batch, jax.random.PRNGKey(6))
+    assert not np.array_equal(np.asarray(other.value), np.asarray(mbs.value))  # the key shuffles
+
+
+@pytest.mark.parametrize("buffer", ["images", "units"])
+def test_the_update_sees_the_rollouts_policy(buffer):
+    """Before the first optimiser step the loss's log-probabilities are the rollout's: what the
+    buffer hands back is what the rollout's policy acted on."""
+    tr = train.make_train(tiny_config(buffer))
+    parts = tr.parts
+
+    def new_and_old(key):
+        state = tr.init(key)
+        batch = train.advantages(parts, train.rollout(parts, state))
+        flat = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), batch)
+        obs = jax.vmap(parts.buffer.load)(flat.source)
+        logits, value, _ = train.forward(parts, {"params": state.params}, obs, train=False)
+        return parts.dist.log_prob(logits, flat.raw_action), flat.log_prob, value, flat.value
+
+    new, old, value, old_value = jax.jit(new_and_old)(jax.random.PRNGKey(1))
+    np.testing.assert_allclose(new, old, atol=1e-4)
+    np.testing.assert_allclose(value, old_value, atol=1e-4)
+
+
+def test_one_optimiser_step_lowers_the_loss(tiny):
+    tr, state, batch, _ = tiny
+    parts = tr.parts
+    mb = jax.tree_util.tree_map(lambda a: a[0], train.minibatches(parts, batch, jax.random.PRNGKey(2)))
+    learner = train.LearnerState(params=state.params, batch_stats=state.batch_stats, opt_state=state.opt_state,
+                                 key=jax.random.PRNGKey(3))
+
+    @jax.jit
+    def before_after(learner, mb):
+        new, stats = train.optimiser_step(parts, learner, mb)
+        k_ent = jax.random.split(learner.key)[1]  # the entropy key optimiser_step used
+        norm = mb.replace(advantage=(mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8))
+        before, aux = train.loss(parts, learner.params, learner.batch_stats, norm, k_ent)
+        after, _ = train.loss(parts, new.params, new.batch_stats, norm, k_ent)
+        return before, after, aux, stats
+
+    before, after, aux, stats = before_after(learner, mb)
+    assert float(after) < float(before), (float(before), float(after))
+    np.testing.assert_allclose(stats.policy_loss, aux.policy_loss, rtol=1e-5)
+    assert float(aux.clip_frac) == 0.0 and float(stats.grad_norm) > 0.0
+
+
+def test_the_update_is_a_function_of_its_state(tiny):
+    """The same state gives the same update bit for bit; another key gives another update; and
+    the parameters move while the metrics count the rollout's episodes."""
+    tr, state, _, update = tiny
+    a, ma = update(state)
+    b, mb = update(state)
+    for x, y in zip(jax.tree_util.tree_leaves((a, ma)), jax.tree_util.tree_leaves((b, mb))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    c, _ = update(state.replace(key=jax.random.PRNGKey(42)))
+    differs = [not np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(c.params))]
+    assert any(differs)
+    assert int(a.update) == 1 and bool(ma.params_finite)
+    moved = [float(jnp.abs(x - y).max()) for x, y in zip(jax.tree_util.tree_leaves(state.params),
+                                                         jax.tree_util.tree_leaves(a.params))]
+    assert min(moved) > 0  # Adam moves every weight on its first step
+    assert int(ma.wins + ma.losses + ma.timeouts) == int(ma.episodes)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [({"preset": "huge"}, "preset"), ({"lr": -1e-3}, "lr"), ({"n_minibatches": 7}, "n_minibatches"),
+     ({"total_steps": 10}, "total_steps"), ({"buffer": "pixels"}, "buffer")],
+)
+def test_bad_train_config_names_the_field(kwargs, field):
+    base = default_train_config("hill", "smoke", n_battles=8)
+    with pytest.raises(ValueError, match=field):
+        dataclasses.replace(base, **kwargs)
+
+
+# ------------------------------------------------------------------------------- runs that must learn
+
+
+def test_smoke_training_learns_the_skirmish():
+    """On the trivial skirmish map (6 allies walk to 3 holding enemies) the win rate rises clearly
+    above the untrained policy's within a few updates."""
+    # stance "move": with attack_move the members fight on their own and an untrained policy
+    # already wins 93 % here, leaving nothing for PPO to learn
+    cfg = default_train_config("skirmish", "smoke", n_battles=64, k=2, stance="move")
+    cfg = dataclasses.replace(cfg, n_steps=16, total_steps=64 * 16 * 20, updates_per_chunk=5, n_minibatches=4,
+                              lr=1e-3)
+    compiled = train.compile_trainer(train.make_train(cfg), jax.local_devices()[:1])
+    ts = compiled.init()
+    rates = []
+    for i in range(4):
+        ts, m = compiled.chunk(ts)  # metrics [seeds, updates_per_chunk]
+        assert m.wins.shape == (1, 5) and int(ts.update[0]) == 5 * (i + 1) and bool(m.params_finite.all())
+        rates.append(float(m.wins.sum()) / max(float(m.episodes.sum()), 1.0))
+    assert rates[-1] >= 0.6 and rates[-1] >= rates[0] + 0.3, rates
+
+
 def test_policy_trajectories_match_the_evaluation():
     """evaluation.make_trajectories plays the same battles as make_evaluate (same key)."""
-    from marl_cluster.agents.train import make_train
-    from marl_cluster.env import default_train_config
     from marl_cluster.evaluation import make_evaluate, make_trajectories
 
     cfg = default_train_config("skirmish", "smoke", n_battles=8, k=2)
-    tr = make_train(cfg)
+    tr = train.make_train(cfg)
     ts = jax.jit(tr.init)(jax.random.PRNGKey(0))
     variables = {"params": ts.params}
     key = jax.random.PRNGKey(3)

@@ -1,25 +1,30 @@
-"""PPO training fused into jitted scans, in the PureJaxRL shape.
+"""PPO training in the PureJaxRL shape: pure functions of named state, jitted over a device mesh.
 
-`make_train(config)` returns a `Trainer` with pure functions:
-  * `init(key) -> TrainState`                    (fresh parameters and battles)
-  * `update(state) -> (state, UpdateMetrics)`     one rollout of `n_steps` decisions across all
-    battles (cluster -> observe -> network -> execute -> frame_skip ticks) and the PPO epochs
-  * `chunk(state) -> (state, UpdateMetrics[M])`   M updates in one `lax.scan`, so the host can log
-    and checkpoint between chunks without breaking the fused program
-  * `train(key) -> (state, metrics)`              the whole run as one function, jit/vmap-able
-Many seeds train at once: `compile_trainer` vmaps `update` and `chunk` over them (and maps `init`).
+One update, stage by stage, each a function of this module:
+  * `rollout(parts, state) -> Rollout`: `n_steps` decisions in every battle (cluster -> observe ->
+    network -> execute -> frame_skip ticks), scanned with a `RolloutCarry`;
+  * `advantages(parts, rollout) -> Batch`: GAE (`ppo.compute_gae`) and the value targets;
+  * `loss(parts, params, batch_stats, minibatch, key) -> (total, LossAux)`: the clipped PPO loss;
+  * `optimiser_step(parts, learner, minibatch) -> (LearnerState, MinibatchStats)`: one gradient
+    step on one minibatch;
+  * `epoch(parts, learner, batch)`: the batch shuffled into minibatches (`minibatches`), one
+    optimiser step each;
+  * `update(parts, state) -> (TrainState, UpdateMetrics)`: all of the above, `n_epochs` epochs.
 
-What the rollout buffer keeps is `TrainConfig.buffer`:
-  * "images" (default): the observation images as float16 (the rollout's policy sees the same
-    rounded images, so old and new log-probabilities agree exactly before the first step);
-  * "units": only unit positions, health and the groups; the update re-rasterises the images.
-    Smaller (for many groups or big batches), but it pays the rasterisation once per epoch.
-`benchmarks/train_throughput.py --buffer images units` measures both.
+`make_train(config)` binds them to one configuration and returns a `Trainer` of pure functions
+(`init`, `update`, `policy`). `compile_trainer` vmaps them over seeds and jits them over a device
+mesh; its `chunk` runs `updates_per_chunk` jitted updates in turn between host logs.
+
+What the rollout keeps of each observation is a `Buffer` (`TrainConfig.buffer`): `ImageBuffer`
+keeps the images as float16, `UnitBuffer` keeps the units and re-rasterises the images in the
+update (see each class for when it pays).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+from typing import Protocol
 
 import jax
 import jax.numpy as jnp
@@ -30,30 +35,9 @@ from marl_cluster.agents import networks, ppo
 from marl_cluster.config import TrainConfig
 from marl_cluster.control.decompose import Groups
 from marl_cluster.control.observe import Observation
-from marl_cluster.env import ClusterEnv, EnvInfo, EnvState
+from marl_cluster.env import ClusterEnv, EnvInfo, EnvParams, EnvState
 
-
-@struct.dataclass
-class ObsSource:
-    """What re-rasterising one battle's observation needs."""
-
-    pos: jnp.ndarray  # [U, 2]
-    health: jnp.ndarray  # [U]
-    shield: jnp.ndarray  # [U]
-    groups: Groups
-
-
-@struct.dataclass
-class Transition:
-    """One battle, one decision."""
-
-    source: ObsSource | Observation  # what `TrainConfig.buffer` keeps of the observation
-    raw_action: jnp.ndarray  # [G, 2] pre-tanh sample
-    log_prob: jnp.ndarray  # [G]
-    value: jnp.ndarray  # []
-    reward: jnp.ndarray  # []
-    done: jnp.ndarray  # [] bool
-    info: EnvInfo
+# ---------------------------------------------------------------------------------------- state
 
 
 @struct.dataclass
@@ -66,6 +50,81 @@ class TrainState:
     env_state: EnvState  # [B] battles
     key: jax.Array
     update: jnp.ndarray  # [] int32 updates done
+
+
+@struct.dataclass
+class RolloutCarry:
+    """The carry of the rollout's scan over decisions."""
+
+    env_state: EnvState  # [B] battles
+    key: jax.Array
+
+
+@struct.dataclass
+class Transition:
+    """One decision in every battle (leading [B]; the rollout stacks them to [T, B])."""
+
+    source: object  # what the `Buffer` keeps of the observation
+    raw_action: jnp.ndarray  # [B, G, 2] pre-tanh sample
+    log_prob: jnp.ndarray  # [B, G]
+    value: jnp.ndarray  # [B]
+    reward: jnp.ndarray  # [B]
+    done: jnp.ndarray  # [B] bool
+    info: EnvInfo  # [B]
+
+
+@struct.dataclass
+class Rollout:
+    """What `rollout` returns: the trajectory and where the battles stand after it."""
+
+    traj: Transition  # leaves [T, B, ...]
+    last_value: jnp.ndarray  # [B] value of the state after the last decision
+    carry: RolloutCarry  # the battles and key after the last decision
+
+
+@struct.dataclass
+class Batch:
+    """PPO's training data: leaves [T, B, ...] after `advantages`, [N, ...] in a minibatch
+    (N = B * T / n_minibatches samples; G groups per battle)."""
+
+    source: object  # what the `Buffer` kept of each observation
+    raw_action: jnp.ndarray  # [..., G, 2] the pre-tanh sample the rollout acted on
+    log_prob: jnp.ndarray  # [..., G] its log-probability under the rollout's policy
+    value: jnp.ndarray  # [...] the rollout's value estimate
+    advantage: jnp.ndarray  # [...] GAE (normalised per minibatch in `optimiser_step`)
+    target: jnp.ndarray  # [...] value target: advantage + value
+
+
+@struct.dataclass
+class LearnerState:
+    """The carry of the epoch and minibatch scans: what an optimiser step changes."""
+
+    params: dict
+    batch_stats: dict  # empty unless the preset uses BatchNorm
+    opt_state: optax.OptState
+    key: jax.Array
+
+
+@struct.dataclass
+class LossAux:
+    """`loss`'s auxiliary output."""
+
+    policy_loss: jnp.ndarray  # []
+    value_loss: jnp.ndarray  # []
+    entropy: jnp.ndarray  # [] mean over living groups
+    clip_frac: jnp.ndarray  # [] fraction of living group-samples whose ratio was clipped
+    batch_stats: dict  # BatchNorm statistics after this minibatch (empty without BatchNorm)
+
+
+@struct.dataclass
+class MinibatchStats:
+    """Per optimiser step (`epoch` stacks them to [M], `update` to [E, M] and averages)."""
+
+    policy_loss: jnp.ndarray
+    value_loss: jnp.ndarray
+    entropy: jnp.ndarray
+    clip_frac: jnp.ndarray
+    grad_norm: jnp.ndarray  # global norm of the gradient before clipping
 
 
 @struct.dataclass
@@ -87,223 +146,304 @@ class UpdateMetrics:
     params_finite: jnp.ndarray  # [] bool: no NaN/inf in the parameters after the update
 
 
+# ---------------------------------------------------------------------------------------- buffer
+
+
+class Buffer(Protocol):
+    """What the rollout keeps of one battle's observation, and how the update gets it back.
+
+    The rollout's policy acts on `load(store(state))`, the same observation the update sees, so
+    old and new log-probabilities agree exactly before the first optimiser step.
+    """
+
+    def store(self, state: EnvState) -> object: ...
+
+    def load(self, stored) -> Observation: ...
+
+
+@struct.dataclass
+class UnitSource:
+    """What `UnitBuffer` keeps of one battle: enough to re-rasterise its observation."""
+
+    pos: jnp.ndarray  # [U, 2]
+    health: jnp.ndarray  # [U]
+    shield: jnp.ndarray  # [U]
+    groups: Groups
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageBuffer:
+    """Keeps the observation images as float16. The default: rasterising once, in the rollout,
+    is cheaper than once per epoch, and float16 halves what the images hold."""
+
+    env: ClusterEnv
+    params: EnvParams
+
+    def store(self, state: EnvState) -> Observation:
+        obs = self.env.observe(state.battle, state.groups, self.params)
+        return obs.replace(local=obs.local.astype(jnp.float16), world=obs.world.astype(jnp.float16))
+
+    def load(self, stored: Observation) -> Observation:
+        return stored.replace(local=stored.local.astype(jnp.float32), world=stored.world.astype(jnp.float32))
+
+
+@dataclasses.dataclass(frozen=True)
+class UnitBuffer:
+    """Keeps unit positions, health, shields and groups; `load` re-rasterises the images, once
+    per epoch. Its size does not grow with groups x resolution^2, which the images' does."""
+
+    env: ClusterEnv
+    params: EnvParams
+
+    def store(self, state: EnvState) -> UnitSource:
+        b = state.battle
+        return UnitSource(pos=b.pos, health=b.health, shield=b.shield, groups=state.groups)
+
+    def load(self, stored: UnitSource) -> Observation:
+        return self.env.observe_arrays(stored.pos, stored.health, stored.shield, stored.groups, self.params)
+
+
+BUFFERS = {"images": ImageBuffer, "units": UnitBuffer}
+
+# ---------------------------------------------------------------------------------------- stages
+
+
+@dataclasses.dataclass(frozen=True)
+class Parts:
+    """The static pieces every stage of an update uses, built once by `make_train`."""
+
+    config: TrainConfig
+    env: ClusterEnv
+    env_params: EnvParams
+    net: networks.ActorCritic
+    dist: object  # brax's NormalTanhDistribution over the network's 4 outputs per group
+    tx: optax.GradientTransformation
+    buffer: Buffer
+    batch_norm: bool
+    # Whether the epoch and minibatch loops are unrolled. XLA's CPU backend runs the gradients of
+    # real (overlapping) convolutions several times slower inside a while loop than at top level;
+    # patch convolutions (kernel = stride) are matrix products and do not suffer, and rolled loops
+    # compile faster and hold less memory. So only nets with real convolutions (`paper`) unroll.
+    unroll: bool
+
+    @property
+    def n_battles(self) -> int:
+        return self.config.env.sim.n_battles
+
+
+def forward(parts: Parts, variables: dict, obs: Observation, train: bool):
+    """The network over a batch of observations [N]: (logits [N, G, 4], values [N], batch_stats)."""
+
+    def one(o):
+        if parts.batch_norm and train:
+            return parts.net.apply(variables, o, train=True, mutable=["batch_stats"])
+        return parts.net.apply(variables, o, train=False), {}
+
+    (logits, values), updates = jax.vmap(one, axis_name="batch")(obs)
+    stats = jax.tree_util.tree_map(lambda a: a[0], updates.get("batch_stats", {})) if updates else {}
+    return logits, values, stats
+
+
+def variables_of(parts: Parts, params: dict, batch_stats: dict) -> dict:
+    return {"params": params, **({"batch_stats": batch_stats} if parts.batch_norm else {})}
+
+
+def init(parts: Parts, key: jax.Array) -> TrainState:
+    """Fresh parameters, optimiser state and battles."""
+    k_net, k_env, key = jax.random.split(key, 3)
+    _, env_state = jax.vmap(parts.env.reset, in_axes=(0, None))(jax.random.split(k_env, parts.n_battles),
+                                                                parts.env_params)
+    one_state = jax.tree_util.tree_map(lambda a: a[0], env_state)
+    variables = parts.net.init(k_net, parts.buffer.load(parts.buffer.store(one_state)), train=False)
+    params = variables["params"]
+    return TrainState(
+        params=params,
+        batch_stats=variables.get("batch_stats", {}),
+        opt_state=parts.tx.init(params),
+        env_state=env_state,
+        key=key,
+        update=jnp.zeros((), jnp.int32),
+    )
+
+
+def rollout(parts: Parts, state: TrainState) -> Rollout:
+    """`n_steps` decisions in every battle under the current policy (sampled actions)."""
+    variables = variables_of(parts, state.params, state.batch_stats)
+    buffer = parts.buffer
+
+    def step(carry: RolloutCarry, _):
+        key, k_act, k_env = jax.random.split(carry.key, 3)
+        source = jax.vmap(buffer.store)(carry.env_state)
+        logits, value, _ = forward(parts, variables, jax.vmap(buffer.load)(source), train=False)
+        raw = parts.dist.sample_no_postprocessing(logits, k_act)  # [B, G, 2]
+        log_prob = parts.dist.log_prob(logits, raw)  # [B, G]
+        _, env_state, reward, done, info = jax.vmap(parts.env.step, in_axes=(0, 0, 0, None))(
+            jax.random.split(k_env, parts.n_battles), carry.env_state, parts.dist.postprocess(raw), parts.env_params
+        )
+        t = Transition(source=source, raw_action=raw, log_prob=log_prob, value=value, reward=reward, done=done,
+                       info=info)
+        return RolloutCarry(env_state=env_state, key=key), t
+
+    carry, traj = jax.lax.scan(step, RolloutCarry(env_state=state.env_state, key=state.key), None,
+                               length=parts.config.n_steps)
+    last_obs = jax.vmap(lambda s: buffer.load(buffer.store(s)))(carry.env_state)
+    _, last_value, _ = forward(parts, variables, last_obs, train=False)
+    return Rollout(traj=traj, last_value=last_value, carry=carry)
+
+
+def advantages(parts: Parts, ro: Rollout) -> Batch:
+    """The rollout as PPO's batch, with GAE advantages and value targets."""
+    t = ro.traj
+    adv, target = ppo.compute_gae(t.reward, t.value, t.done, ro.last_value, parts.config.gamma,
+                                  parts.config.gae_lambda)
+    return Batch(source=t.source, raw_action=t.raw_action, log_prob=t.log_prob, value=t.value, advantage=adv,
+                 target=target)
+
+
+def loss(parts: Parts, params: dict, batch_stats: dict, mb: Batch, key: jax.Array):
+    """The PPO loss on one minibatch (its advantages already normalised): (total, LossAux)."""
+    cfg = parts.config
+    obs = jax.vmap(parts.buffer.load)(mb.source)
+    logits, value, new_stats = forward(parts, variables_of(parts, params, batch_stats), obs, train=True)
+    log_prob = parts.dist.log_prob(logits, mb.raw_action)
+    pl, clip_frac = ppo.policy_loss(log_prob, mb.log_prob, mb.advantage, obs.mask, cfg.clip_eps)
+    vl = ppo.value_loss(value, mb.value, mb.target, cfg.clip_eps)
+    ent = ppo.masked_mean(parts.dist.entropy(logits, key), obs.mask)
+    total = pl + cfg.vf_coef * vl - cfg.ent_coef * ent
+    return total, LossAux(policy_loss=pl, value_loss=vl, entropy=ent, clip_frac=clip_frac, batch_stats=new_stats)
+
+
+def optimiser_step(parts: Parts, learner: LearnerState, mb: Batch) -> tuple[LearnerState, MinibatchStats]:
+    """One clipped-gradient Adam step on one minibatch."""
+    key, k_ent = jax.random.split(learner.key)
+    mb = mb.replace(advantage=(mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8))
+    grad_fn = jax.value_and_grad(functools.partial(loss, parts), has_aux=True)
+    (_, aux), grads = grad_fn(learner.params, learner.batch_stats, mb, k_ent)
+    updates, opt_state = parts.tx.update(grads, learner.opt_state, learner.params)
+    new = LearnerState(
+        params=optax.apply_updates(learner.params, updates),
+        batch_stats=aux.batch_stats if parts.batch_norm else learner.batch_stats,
+        opt_state=opt_state,
+        key=key,
+    )
+    return new, MinibatchStats(policy_loss=aux.policy_loss, value_loss=aux.value_loss, entropy=aux.entropy,
+                               clip_frac=aux.clip_frac, grad_norm=optax.tree.norm(grads))
+
+
+def minibatches(parts: Parts, batch: Batch, key: jax.Array) -> Batch:
+    """The batch [T, B, ...] shuffled into minibatches [M, B * T / M, ...].
+
+    Minibatch j holds every battle at T / M of its rollout steps, drawn by a per-battle shuffle
+    of time. So no battle's data ever leaves the device that holds it (the battle axis is what is
+    sharded), and 1 or N devices form the same minibatches.
+    """
+    n_t, n_b, n_mb = parts.config.n_steps, parts.n_battles, parts.config.n_minibatches
+    t_mb = n_t // n_mb
+    order = jax.vmap(lambda k: jax.random.permutation(k, n_t))(jax.random.split(key, n_b))
+    idx = order.reshape(n_b, n_mb, t_mb)  # [B, M, t]
+
+    def gather(a):  # [T, B, ...] -> [M, B * t, ...]
+        a = jnp.swapaxes(a, 0, 1)  # [B, T, ...]
+        g = jax.vmap(lambda row, i: row[i])(a, idx)  # [B, M, t, ...]
+        g = jnp.swapaxes(g, 0, 1)  # [M, B, t, ...]
+        return g.reshape((n_mb, n_b * t_mb) + a.shape[2:])
+
+    return jax.tree_util.tree_map(gather, batch)
+
+
+def epoch(parts: Parts, learner: LearnerState, batch: Batch) -> tuple[LearnerState, MinibatchStats]:
+    """One pass over the batch: shuffle into minibatches, one optimiser step each."""
+    key, k_perm = jax.random.split(learner.key)
+    shuffled = minibatches(parts, batch, k_perm)
+    return jax.lax.scan(functools.partial(optimiser_step, parts), learner.replace(key=key), shuffled,
+                        unroll=parts.unroll)
+
+
+def update(parts: Parts, state: TrainState) -> tuple[TrainState, UpdateMetrics]:
+    """One rollout and `n_epochs` PPO epochs over it."""
+    ro = rollout(parts, state)
+    batch = advantages(parts, ro)
+    learner = LearnerState(params=state.params, batch_stats=state.batch_stats, opt_state=state.opt_state,
+                           key=ro.carry.key)
+    learner, stats = jax.lax.scan(lambda ls, _: epoch(parts, ls, batch), learner, None,
+                                  length=parts.config.n_epochs, unroll=parts.unroll)
+    stats = jax.tree_util.tree_map(jnp.mean, stats)
+    info, done = ro.traj.info, ro.traj.done
+    finite = jnp.all(jnp.stack([jnp.isfinite(x).all() for x in jax.tree_util.tree_leaves(learner.params)]))
+    metrics = UpdateMetrics(
+        episodes=done.sum(),
+        wins=info.win.sum(),
+        losses=info.loss.sum(),
+        timeouts=info.timeout.sum(),
+        return_sum=jnp.where(done, info.episode_return, 0.0).sum(),
+        length_sum=jnp.where(done, info.episode_length, 0).sum(),
+        mean_reward=ro.traj.reward.mean(),
+        policy_loss=stats.policy_loss,
+        value_loss=stats.value_loss,
+        entropy=stats.entropy,
+        clip_frac=stats.clip_frac,
+        grad_norm=stats.grad_norm,
+        params_finite=finite,
+    )
+    new = TrainState(params=learner.params, batch_stats=learner.batch_stats, opt_state=learner.opt_state,
+                     env_state=ro.carry.env_state, key=learner.key, update=state.update + 1)
+    return new, metrics
+
+
+def policy(parts: Parts, variables: dict, obs: Observation, key: jax.Array, deterministic: bool = False):
+    """Moves [B, G, 2] for observations [B]: the distribution's mode, or a sample."""
+    logits, _, _ = forward(parts, variables, obs, train=False)
+    return parts.dist.mode(logits) if deterministic else parts.dist.sample(logits, key)
+
+
+# ---------------------------------------------------------------------------------------- trainer
+
+
 @dataclasses.dataclass(frozen=True)
 class Trainer:
-    """The compiled-to-be pieces of one training configuration (see module docstring)."""
+    """The stages bound to one configuration, as pure functions (see the module docstring)."""
 
     config: TrainConfig
     env: ClusterEnv
     net: networks.ActorCritic
-    init: callable
-    update: callable
-    chunk: callable
-    train: callable
+    parts: Parts
+    init: callable  # key -> TrainState
+    update: callable  # TrainState -> (TrainState, UpdateMetrics)
     policy: callable  # (variables, obs [B], key, deterministic) -> actions [B, G, 2]
-    fuse_chunk: bool  # whether `chunk`'s scan of updates runs at full speed (no XLA convolutions)
 
 
-def _source(s: EnvState) -> ObsSource:
-    return ObsSource(pos=s.battle.pos, health=s.battle.health, shield=s.battle.shield, groups=s.groups)
+def make_parts(config: TrainConfig) -> Parts:
+    """The network, optimiser, buffer and environment of `config`."""
+    env = ClusterEnv(config.resolved_env)  # the preset's image resolution unless env sets one
+    env_params = env.default_params()
+    net_cfg = config.net
+    n_steps_total = config.n_updates * config.n_epochs * config.n_minibatches
+    schedule = optax.linear_schedule(config.lr, 0.0, n_steps_total) if config.anneal_lr else config.lr
+    return Parts(
+        config=config,
+        env=env,
+        env_params=env_params,
+        net=networks.ActorCritic(net_cfg),
+        dist=networks.action_distribution(),
+        tx=optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(schedule, eps=1e-5)),
+        buffer=BUFFERS[config.buffer](env, env_params),
+        batch_norm=net_cfg.norm == "batch",
+        unroll=any(kern != stride for _, kern, stride in net_cfg.conv),
+    )
 
 
 def make_train(config: TrainConfig) -> Trainer:
     """Build the trainer for `config` (validated when the config was built)."""
-    env = ClusterEnv(config.resolved_env)  # the preset's image resolution unless env sets one
-    env_params = env.default_params()
-    net_cfg = networks.PRESETS[config.preset]
-    net = networks.ActorCritic(net_cfg)
-    dist = networks.action_distribution()
-    n_battles = config.env.sim.n_battles
-    batch_norm = net_cfg.norm == "batch"
-    # XLA's CPU backend runs convolution gradients inside a while loop about 5x slower than the
-    # same ops at top level (measured, `paper`-like convs: 4 minibatch gradients 1.02 s in a scan,
-    # 0.12 s unrolled), so nets with real convolutions unroll the epoch and minibatch loops. Patch
-    # convolutions are matrix products and do not suffer: for `fast` the rolled loops were faster
-    # (2.31 s vs 2.80 s per update at 256 battles), compiled 4x faster and peaked at half the RSS.
-    unroll = any(kern != stride for _, kern, stride in net_cfg.conv)
-
-    schedule = (
-        optax.linear_schedule(config.lr, 0.0, config.n_updates * config.n_epochs * config.n_minibatches)
-        if config.anneal_lr
-        else config.lr
+    parts = make_parts(config)
+    return Trainer(
+        config=config,
+        env=parts.env,
+        net=parts.net,
+        parts=parts,
+        init=functools.partial(init, parts),
+        update=functools.partial(update, parts),
+        policy=functools.partial(policy, parts),
     )
-    tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(schedule, eps=1e-5))
-
-    def observe(src: ObsSource):
-        return env.observe_arrays(src.pos, src.health, src.shield, src.groups, env_params)
-
-    keep_images = config.buffer == "images"
-
-    def store(obs: Observation) -> Observation:
-        """The images as the "images" buffer keeps them (see the module docstring)."""
-        return obs.replace(local=obs.local.astype(jnp.float16), world=obs.world.astype(jnp.float16))
-
-    def load(stored) -> Observation:
-        """The observation the network sees, from what `store` kept (or from the units)."""
-        if keep_images:
-            return stored.replace(local=stored.local.astype(jnp.float32), world=stored.world.astype(jnp.float32))
-        return observe(stored)
-
-    def apply(variables, obs, train: bool):
-        """Network over a batch of battles: (logits [N, G, 4], values [N], new batch_stats)."""
-
-        def one(o):
-            if batch_norm and train:
-                return net.apply(variables, o, train=True, mutable=["batch_stats"])
-            return net.apply(variables, o, train=False), {}
-
-        (logits, values), updates = jax.vmap(one, axis_name="batch")(obs)
-        stats = jax.tree_util.tree_map(lambda a: a[0], updates.get("batch_stats", {})) if updates else {}
-        return logits, values, stats
-
-    def variables_of(ts: TrainState):
-        return {"params": ts.params, **({"batch_stats": ts.batch_stats} if batch_norm else {})}
-
-    def init(key) -> TrainState:
-        k_net, k_env, key = jax.random.split(key, 3)
-        keys = jax.random.split(k_env, n_battles)
-        _, env_state = jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
-        obs0 = jax.tree_util.tree_map(lambda a: a[0], jax.vmap(observe)(jax.vmap(_source)(env_state)))
-        variables = net.init(k_net, obs0, train=False)
-        params = variables["params"]
-        stats = variables.get("batch_stats", {})
-        return TrainState(
-            params=params,
-            batch_stats=stats,
-            opt_state=tx.init(params),
-            env_state=env_state,
-            key=key,
-            update=jnp.zeros((), jnp.int32),
-        )
-
-    def rollout(ts: TrainState):
-        variables = variables_of(ts)
-
-        def step(carry, _):
-            env_state, key = carry
-            key, k_act, k_env = jax.random.split(key, 3)
-            src = jax.vmap(_source)(env_state)
-            if keep_images:
-                src = jax.vmap(store)(jax.vmap(observe)(src))
-            obs = jax.vmap(load)(src)
-            logits, value, _ = apply(variables, obs, train=False)
-            raw = dist.sample_no_postprocessing(logits, k_act)  # [B, G, 2]
-            log_prob = dist.log_prob(logits, raw)  # [B, G]
-            actions = dist.postprocess(raw)
-            _, env_state, reward, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(k_env, n_battles), env_state, actions, env_params
-            )
-            t = Transition(source=src, raw_action=raw, log_prob=log_prob, value=value, reward=reward,
-                           done=done, info=info)
-            return (env_state, key), t
-
-        (env_state, key), traj = jax.lax.scan(step, (ts.env_state, ts.key), None, length=config.n_steps)
-        obs = jax.vmap(observe)(jax.vmap(_source)(env_state))
-        _, last_value, _ = apply(variables, obs, train=False)
-        return env_state, key, traj, last_value
-
-    def loss_fn(params, batch_stats, mb, key):
-        variables = {"params": params, **({"batch_stats": batch_stats} if batch_norm else {})}
-        obs = jax.vmap(load)(mb["source"])
-        logits, value, new_stats = apply(variables, obs, train=True)
-        log_prob = dist.log_prob(logits, mb["raw_action"])
-        mask = obs.mask
-        pl, clip_frac = ppo.policy_loss(log_prob, mb["log_prob"], mb["advantage"], mask, config.clip_eps)
-        vl = ppo.value_loss(value, mb["value"], mb["target"], config.clip_eps)
-        ent = ppo.masked_mean(dist.entropy(logits, key), mask)
-        total = pl + config.vf_coef * vl - config.ent_coef * ent
-        return total, (pl, vl, ent, clip_frac, new_stats)
-
-    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
-
-    def update(ts: TrainState):
-        env_state, key, traj, last_value = rollout(ts)
-        adv, target = ppo.compute_gae(traj.reward, traj.value, traj.done, last_value, config.gamma,
-                                      config.gae_lambda)
-        data = {
-            "source": traj.source,
-            "raw_action": traj.raw_action,
-            "log_prob": traj.log_prob,
-            "value": traj.value,
-            "advantage": adv,
-            "target": target,
-        }  # leaves [T, B, ...]
-        n_mb = config.n_minibatches
-        t_mb = config.n_steps // n_mb
-
-        def epoch(carry, _):
-            params, stats, opt_state, key = carry
-            key, k_perm = jax.random.split(key)
-            # Minibatch j holds every battle at t_mb of its rollout steps, drawn by a per-battle
-            # shuffle of time. So no battle's data ever leaves the device that holds it (the
-            # battle axis is what is sharded), and 1 or N devices form the same minibatches.
-            order = jax.vmap(lambda k: jax.random.permutation(k, config.n_steps))(jax.random.split(k_perm, n_battles))
-            idx = order.reshape(n_battles, n_mb, t_mb)  # [B, M, t]
-
-            def gather(a):  # [T, B, ...] -> [M, B * t, ...]
-                a = jnp.swapaxes(a, 0, 1)  # [B, T, ...]
-                g = jax.vmap(lambda row, i: row[i])(a, idx)  # [B, M, t, ...]
-                g = jnp.swapaxes(g, 0, 1)  # [M, B, t, ...]
-                return g.reshape((n_mb, n_battles * t_mb) + a.shape[2:])
-
-            shuffled = jax.tree_util.tree_map(gather, data)
-
-            def minibatch(carry, mb):
-                params, stats, opt_state, key = carry
-                key, k_ent = jax.random.split(key)
-                adv_mb = mb["advantage"]
-                mb = {**mb, "advantage": (adv_mb - adv_mb.mean()) / (adv_mb.std() + 1e-8)}
-                (_, aux), grads = grad_fn(params, stats, mb, k_ent)
-                pl, vl, ent, cf, new_stats = aux
-                updates, opt_state = tx.update(grads, opt_state, params)
-                params = optax.apply_updates(params, updates)
-                stats = new_stats if batch_norm else stats
-                return (params, stats, opt_state, key), (pl, vl, ent, cf, optax.tree.norm(grads))
-
-            carry, out = jax.lax.scan(minibatch, (params, stats, opt_state, key), shuffled, unroll=unroll)
-            return carry, out
-
-        (params, stats, opt_state, key), out = jax.lax.scan(
-            epoch, (ts.params, ts.batch_stats, ts.opt_state, key), None, length=config.n_epochs, unroll=unroll
-        )
-        pl, vl, ent, cf, gn = (a.mean() for a in out)
-        info = traj.info
-        done = traj.done
-        finite = jnp.all(jnp.stack([jnp.isfinite(x).all() for x in jax.tree_util.tree_leaves(params)]))
-        metrics = UpdateMetrics(
-            episodes=done.sum(),
-            wins=info.win.sum(),
-            losses=info.loss.sum(),
-            timeouts=info.timeout.sum(),
-            return_sum=jnp.where(done, info.episode_return, 0.0).sum(),
-            length_sum=jnp.where(done, info.episode_length, 0).sum(),
-            mean_reward=traj.reward.mean(),
-            policy_loss=pl,
-            value_loss=vl,
-            entropy=ent,
-            clip_frac=cf,
-            grad_norm=gn,
-            params_finite=finite,
-        )
-        new = TrainState(params=params, batch_stats=stats, opt_state=opt_state, env_state=env_state, key=key,
-                         update=ts.update + 1)
-        return new, metrics
-
-    def chunk(ts: TrainState):
-        return jax.lax.scan(lambda s, _: update(s), ts, None, length=config.updates_per_chunk)
-
-    def train(key):
-        ts = init(key)
-        return jax.lax.scan(lambda s, _: update(s), ts, None, length=config.n_updates)
-
-    def policy(variables, obs, key, deterministic: bool = False):
-        logits, _, _ = apply(variables, obs, train=False)
-        if deterministic:
-            return dist.mode(logits)
-        return dist.sample(logits, key)
-
-    return Trainer(config=config, env=env, net=net, init=init, update=update, chunk=chunk, train=train,
-                   policy=policy, fuse_chunk=not unroll)
 
 
 def seed_keys(seed: int, n_seeds: int) -> jax.Array:
@@ -352,15 +492,16 @@ def compile_trainer(trainer: Trainer, devices) -> Compiled:
     sharding = sharding.replace(env_state=jax.tree_util.tree_map(lambda _: by_battle, shape.env_state))
     init = jax.jit(init_all, out_shardings=sharding)
     update = jax.jit(jax.vmap(trainer.update), in_shardings=(sharding,), out_shardings=(sharding, replicated))
-    if trainer.fuse_chunk:
-        chunk = jax.jit(jax.vmap(trainer.chunk), in_shardings=(sharding,), out_shardings=(sharding, replicated))
-    else:  # nets with XLA convolutions: M updates from the host (see the note on `unroll`)
+    stack = jax.jit(lambda ms: jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *ms), out_shardings=replicated)
 
-        def chunk(state):
-            out = []
-            for _ in range(trainer.config.updates_per_chunk):
-                state, m = update(state)
-                out.append(m)
-            return state, jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *out)
+    def chunk(state: TrainState):
+        # A host loop, not a scan of updates: it costs nothing measurable against the fused scan
+        # for `fast` (docs/performance.md), compiles one update instead of two programs, and it is
+        # the only fast path for nets with real convolutions (see `Parts.unroll`).
+        ms = []
+        for _ in range(cfg.updates_per_chunk):
+            state, m = update(state)
+            ms.append(m)
+        return state, stack(ms)
 
     return Compiled(mesh=mesh, state_sharding=sharding, init=init, update=update, chunk=chunk)
