@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from marl_cluster.config import EnvConfig, SimConfig
+from marl_cluster.control import decompose
 from marl_cluster.env import ClusterEnv
 from marl_cluster.sim import maps
 
@@ -38,13 +39,22 @@ def episode(env):
     return first, np.stack(rewards), np.stack(dones), infos, (obs, state)
 
 
-def test_reset_shapes(env, episode):
+def test_reset_observes_the_whole_army_at_full_health(env, episode):
+    """Reset: every group is alive and seen, and the images hold each side's health mass: 45 allies
+    and 48 enemies at full health sum to 45 and 48 in the world channels, and each group's local
+    image to its member count."""
     e, _ = env
     (obs, state), *_ = episode
     g, r = e.n_groups, CFG.resolution
     assert obs.local.shape == (4, g, r, r, 1) and obs.world.shape == (4, r, r, 2)
-    assert obs.mask.shape == (4, g) and obs.mask.all()
-    assert state.groups.labels.shape == (4, 45)
+    assert np.asarray(obs.mask).all()
+    world = np.asarray(obs.world).sum(axis=(1, 2))
+    np.testing.assert_allclose(world, np.broadcast_to([45.0, 48.0], world.shape), rtol=1e-5)
+    labels = np.asarray(state.groups.labels)
+    members = np.stack([(labels == j).sum(1) for j in range(g)], 1)
+    assert (members > 0).all()
+    np.testing.assert_allclose(np.asarray(obs.local).sum(axis=(2, 3, 4)), members, rtol=1e-5)
+    assert (np.asarray(state.battle.tick) == 0).all() and (np.asarray(state.episode_length) == 0).all()
 
 
 def test_every_episode_ends_by_the_time_limit_and_auto_resets(episode):
@@ -56,7 +66,9 @@ def test_every_episode_ends_by_the_time_limit_and_auto_resets(episode):
         assert info.win[b] or info.loss[b] or info.timeout[b]
         assert info.episode_length[b] == t + 1
         np.testing.assert_allclose(info.episode_return[b], rewards[: t + 1, b].sum(), rtol=1e-4, atol=1e-4)
-    assert np.all(np.asarray(state.episode_length) < dones.shape[0])  # counters restarted
+    # counters restarted at each done: each battle's count is the decisions since its last one
+    last_done = dones.shape[0] - 1 - dones[::-1].argmax(axis=0)
+    np.testing.assert_array_equal(np.asarray(state.episode_length), dones.shape[0] - 1 - last_done)
 
 
 def test_reward_is_normalised_damage_plus_bonus(env, episode):
@@ -119,22 +131,43 @@ def test_evaluation_params_start_from_the_usual_spawn():
 
 @pytest.mark.parametrize("decomposition", ["independent", "grid"])
 def test_other_decompositions_step(decomposition):
-    cfg = EnvConfig(sim=SimConfig(map="flat"), decomposition=decomposition, k=6, resolution=8)
+    """independent: one group per ally, so every local image holds exactly one full-health unit;
+    grid: the groups are the map's sectors, and each image holds the allies in its sector."""
+    cfg = EnvConfig(sim=SimConfig(map="flat"), decomposition=decomposition, k=6, resolution=8, approach_shaping=0.0)
     e = ClusterEnv(cfg)
     p = e.default_params()
     obs, s = e.reset(jax.random.PRNGKey(0), p)
-    assert obs.local.shape[0] == (45 if decomposition == "independent" else 6)
+    local = np.asarray(obs.local).sum(axis=(1, 2, 3))
+    labels = np.asarray(s.groups.labels)
+    if decomposition == "independent":
+        assert local.shape == (45,)
+        np.testing.assert_allclose(local, 1.0, rtol=1e-5)
+        assert labels.tolist() == list(range(45))
+    else:
+        pos = np.asarray(s.battle.pos[:45])
+        gx, gy = decompose.grid_shape(6, (64.0, 64.0))
+        col = np.minimum((pos[:, 0] // (64 / gx)).astype(int), gx - 1)
+        sector = col + gx * np.minimum((pos[:, 1] // (64 / gy)).astype(int), gy - 1)
+        np.testing.assert_array_equal(labels, sector)
+        np.testing.assert_allclose(local, np.bincount(sector, minlength=6), rtol=1e-5)
     obs, s, r, d, info = jax.jit(e.step)(jax.random.PRNGKey(1), s, jnp.zeros(e.action_shape), p)
-    assert np.isfinite(float(r))
+    assert np.isfinite(float(r)) and not bool(d)
+    assert int(s.battle.tick) == cfg.sim.frame_skip
 
 
 def test_brax_training_wrappers_drive_the_env():
+    """brax's vmap + episode + auto-reset wrappers around the adapter: with a 40-step cap, every
+    battle is done exactly when it reaches 40 steps (or earlier, if its battle ends: then a win,
+    loss or time-out is reported), `truncation` marks the capped ones, and the step after a done
+    starts from the reset state (tick 0) while a running battle has advanced 8 ticks a step."""
     from brax.envs.wrappers import training
 
     from marl_cluster.env import make_brax_env
 
     cfg = EnvConfig(sim=SimConfig(map="defense"), k=3, resolution=8)
-    env = training.wrap(make_brax_env(cfg), episode_length=40)
+    base = make_brax_env(cfg)
+    env = training.wrap(base, episode_length=40)
+    assert base.action_size == 6 and base.observation_size["world"] == (8, 8, 2)
     n = 3
     state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
     step = jax.jit(env.step)
@@ -142,15 +175,93 @@ def test_brax_training_wrappers_drive_the_env():
     def policy(t):
         return jnp.sin(jnp.arange(n * env.action_size, dtype=jnp.float32).reshape(n, -1) + t)
 
-    dones = 0
-    for t in range(300):
+    since = np.zeros(n, int)
+    n_done = np.zeros(n, int)
+    for t in range(90):
         state = step(state, policy(t))
-        dones += int(np.asarray(state.done).sum())
+        since += 1
+        done = np.asarray(state.done) > 0
+        ended = sum(np.asarray(state.metrics[m]) for m in ("win", "loss", "timeout")) > 0
+        np.testing.assert_array_equal(done, ended | (since == 40), err_msg=f"step {t}")
+        np.testing.assert_array_equal(np.asarray(state.info["truncation"]) > 0, done & ~ended)
+        tick = np.asarray(state.pipeline_state.battle.tick)
+        np.testing.assert_array_equal(tick, np.where(done, 0, 8 * since))
         for leaf in jax.tree_util.tree_leaves(state.obs):
             assert np.isfinite(np.asarray(leaf)).all()
-    assert dones >= n  # every battle ended (win, loss, time-out or the 40-step cap) and reset
+        n_done += done
+        since[done] = 0
+    assert (n_done >= 2).all()  # 90 steps hold two caps
     assert state.obs["local"].shape == (n, 3, 8, 8, 1)
-    assert set(state.metrics) >= {"win", "loss", "timeout"}
+
+
+def test_terrain_channel_adds_the_ridge_and_changes_nothing_else(env):
+    """terrain_channel: a third world channel with hill's ridge as the fraction of each pixel it
+    covers (two 4 x 14.6 walls on 4 x 3-cell pixels: 116.8 / 12 = 9.73 in all, in pixel columns 7
+    and 8 only, the x = 28-36 band), constant over the episode; the other channels, the local images,
+    the state and the reward are those of the same env without it."""
+    import dataclasses
+
+    e0, p0 = env
+    e1 = ClusterEnv(dataclasses.replace(CFG, terrain_channel=True))
+    p1 = e1.default_params()
+    assert (e0.n_world_channels, e1.n_world_channels) == (2, 3)
+    key = jax.random.PRNGKey(11)
+    actions = jnp.tile(jnp.array([[1.0, 0.3]]), (e0.n_groups, 1))
+
+    def two_steps(e, p):
+        obs, s = e.reset(key, p)
+        out = [obs]
+        for t in range(2):
+            obs, s, r, d, _ = e.step(jax.random.PRNGKey(t), s, actions, p)
+            out.append((obs, s, r, d))
+        return out
+
+    plain = jax.jit(lambda: two_steps(e0, p0))()
+    with_t = jax.jit(lambda: two_steps(e1, p1))()
+    ridge = np.asarray(with_t[0].world[..., 2])
+    assert ridge.shape == (16, 16)
+    assert ridge.sum() == pytest.approx(2 * 4 * 14.6 / 12, rel=0.03)
+    cols = np.flatnonzero(ridge.sum(0) > 0)
+    assert cols.tolist() == [7, 8]
+    assert ridge.max() <= 1.0 and ridge.min() >= 0.0
+    for a, b in zip(jax.tree_util.tree_leaves(plain[0]), jax.tree_util.tree_leaves(with_t[0])):
+        if a.shape != b.shape:  # the world images: two channels shared, one added
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[..., :2])
+        else:
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for (o0, s0, r0, d0), (o1, s1, r1, d1) in zip(plain[1:], with_t[1:]):
+        np.testing.assert_array_equal(np.asarray(o1.world[..., 2]), ridge)
+        np.testing.assert_array_equal(np.asarray(o0.world), np.asarray(o1.world[..., :2]))
+        np.testing.assert_array_equal(np.asarray(o0.local), np.asarray(o1.local))
+        for a, b in zip(jax.tree_util.tree_leaves(s0), jax.tree_util.tree_leaves(s1)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert float(r0) == float(r1) and bool(d0) == bool(d1)
+
+
+@pytest.mark.slow  # ~50-85 s: eager mode compiles every primitive it meets once
+def test_step_under_jit_equals_eager():
+    """ClusterEnv.step jitted and with jax.disable_jit() on skirmish: the same obs, state, reward,
+    done and info, both mid-battle and on the decision that times out and auto-resets."""
+    cfg = EnvConfig(sim=SimConfig(map="skirmish", n_battles=1), k=2, resolution=8)
+    e = ClusterEnv(cfg)
+    p = e.default_params()
+    step = jax.jit(e.step)
+    _, s = jax.jit(e.reset)(jax.random.PRNGKey(2), p)
+    at_enemy = jnp.array([[1.0, 0.0], [1.0, 0.2]])
+    for t in range(6):  # into contact
+        _, s, *_ = step(jax.random.PRNGKey(100 + t), s, at_enemy, p)
+    assert float(jnp.sum(s.battle.health + s.battle.shield)) < 9 * 160.0  # fighting has started
+    last = s.replace(battle=s.battle.replace(tick=jnp.int32(p.scenario.params.time_limit - 3)))
+    for name, state in (("mid-battle", s), ("time-out", last)):
+        key = jax.random.PRNGKey(7)
+        jitted = step(key, state, at_enemy, p)
+        with jax.disable_jit():
+            eager = e.step(key, state, at_enemy, p)
+        assert bool(jitted[3]) == (name == "time-out")
+        la, lb = jax.tree_util.tree_leaves(jitted), jax.tree_util.tree_leaves(eager)
+        assert len(la) == len(lb)
+        for a, b in zip(la, lb):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5, err_msg=name)
 
 
 def test_a_hand_written_group_policy_wins_hill_through_the_env():
