@@ -94,7 +94,7 @@ def build_config(map_name: str, preset: str = "fast", decomposition: str = "kmea
     first so that a tiny `total_steps` can follow a shorter `n_steps`), then the top-level flags.
     A ValueError names the field and what it allows."""
     from marl_cluster.config import override
-    from marl_cluster.env import default_train_config
+    from marl_cluster.env import check_config, default_train_config
 
     kw = {} if battles is None else {"n_battles": battles}
     cfg = default_train_config(map_name, preset, decomposition=decomposition, k=k, **kw)
@@ -108,7 +108,9 @@ def build_config(map_name: str, preset: str = "fast", decomposition: str = "kmea
             raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
         key, value = item.split("=", 1)
         cfg = override(cfg, key.strip(), value.strip())
-    return dataclasses.replace(cfg, **top)
+    cfg = dataclasses.replace(cfg, **top)
+    check_config(cfg.env)  # what the overrides changed that depends on the map (k, the army sizes)
+    return cfg
 
 
 def default_out(cfg) -> str:

@@ -41,7 +41,10 @@ def test_sweep_writes_every_artefact(tiny):
     assert [int(r["k"]) for r in rows] == [2, 6]  # skirmish has 6 allies
     for r in rows:
         assert int(r["env_steps"]) == 64 and float(r["peak_rss_mb"]) > 100 and float(r["train_wall_s"]) > 0
-        assert int(r["eval_seeds"]) == 1 and 0.0 <= float(r["eval_win_mode"]) <= 1.0
+        with open(os.path.join(out, r["config"], "eval.json")) as f:
+            ev = json.load(f)  # the evaluation columns are the run's own eval.json, seed 0 alone
+        assert int(r["eval_seeds"]) == 1 and float(r["eval_win_mode"]) == ev["win_rate"]
+        assert float(r["eval_win_sampled"]) == ev["sampled"]["win_rate"]
     with open(os.path.join(out, "curves.csv")) as f:
         curves = list(csv.DictReader(f))
     assert {r["config"] for r in curves} == {"kmeans_k2", "independent"}
