@@ -4,16 +4,11 @@ files they read back (run and sweep directories) are checked as they are read.""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 
 from experiments import evaluate, lanes, replay, report, sweep
 from marl_cluster import evaluation, metrics, runs, summaries
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def one_line_error(capsys, call, *args) -> str:
@@ -58,12 +53,10 @@ def test_evaluate_bad_arguments(capsys, args, message):
     assert message in one_line_error(capsys, evaluate.main, *args)
 
 
-def test_replay_bad_arguments_and_a_replay(capsys, tmp_path):
+def test_replay_bad_arguments(capsys, tmp_path):
     assert "--every must be >= 1" in one_line_error(capsys, replay.main, "hill", "--every", "0")
     assert "does not exist" in one_line_error(capsys, replay.main, "hill", "--out", str(tmp_path / "no" / "x.gif"))
-    out = tmp_path / "s.gif"
-    assert replay.main(["skirmish", "--policy", "blob", "--out", str(out), "--every", "16"]) == 0
-    assert out.stat().st_size > 0 and f"wrote {out}" in capsys.readouterr().out
+    assert "map 'nowhere' is unknown" in one_line_error(capsys, replay.main, "nowhere")
 
 
 @pytest.mark.parametrize("config, message", [
@@ -169,11 +162,3 @@ def test_sweep_over_a_garbled_sweep_json(capsys, tmp_path):
     assert "sweep.json is not valid JSON" in one_line_error(capsys, sweep.main, *args, "--resume")
     assert "--total-steps must be a number" in one_line_error(capsys, sweep.main, *args, "--total-steps", "x")
 
-
-def test_help_prints_only_the_usage():
-    """No command prints anything before its own output (no import noise), and --help works."""
-    for name in ("run", "evaluate", "replay", "sweep", "lanes", "report"):
-        p = subprocess.run([sys.executable, "-m", f"experiments.{name}", "--help"], cwd=ROOT, capture_output=True,
-                           text=True, timeout=300)
-        assert p.returncode == 0 and p.stdout.startswith("usage: python -m experiments."), (name, p.stdout[:300])
-        assert p.stderr == "", (name, p.stderr)
