@@ -63,6 +63,7 @@ def runs(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # the `runs` fixture: four JAX processes train at once, ~1.5-3 min on 2 cores
 def test_two_processes_hold_identical_parameters(runs):
     p0, e0, n0, l0 = runs["proc0"]
     p1, e1, n1, l1 = runs["proc1"]
@@ -72,6 +73,7 @@ def test_two_processes_hold_identical_parameters(runs):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("other", ["two_devices", "proc0"])
 def test_sharded_runs_equal_the_one_device_run(runs, other):
     ref, e_ref, n_ref, _ = runs["one_device"]

@@ -105,6 +105,7 @@ def mid_battle():
     return scenario, jax.tree_util.tree_map(lambda a: a[150], states)  # [B] battles in contact
 
 
+@pytest.mark.slow  # ~50 s: eager mode compiles every primitive it meets once
 def test_jit_equals_no_jit(mid_battle):
     scenario, batch = mid_battle
     one = jax.tree_util.tree_map(lambda a: a[0], batch)
