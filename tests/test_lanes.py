@@ -1,11 +1,12 @@
-"""The defense lane analysis (experiments.lanes) on a hand-built trajectory, and its bad input."""
+"""The defense lane analysis (marl_cluster.lanes) on a hand-built trajectory, and its CLI's bad input."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from experiments import lanes
+from experiments import lanes as lanes_cli
+from marl_cluster import lanes
 
 
 def _trajectory():
@@ -51,8 +52,8 @@ def test_no_contact_gives_nan_not_numbers():
 
 def test_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        lanes.main([str(tmp_path)])
+        lanes_cli.main([str(tmp_path)])
     assert "no config.json" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        lanes.main([str(tmp_path), "--episodes", "0"])
+        lanes_cli.main([str(tmp_path), "--episodes", "0"])
     assert "--episodes" in capsys.readouterr().err
