@@ -6,10 +6,13 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from marl_cluster.sim import maps
+from marl_cluster.sim import maps, physics
 from marl_cluster.sim.formations import Block
 from marl_cluster.sim.maps import MapSpec, Squad
 from marl_cluster.sim.types import HOLD, BattleState, Orders
+
+# one battle's tick, jitted once for every test file (a jit wrapper keeps its own cache of compiles)
+tick = jax.jit(physics.tick)
 
 ARENA = MapSpec(
     name="arena",

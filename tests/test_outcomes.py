@@ -10,11 +10,10 @@ import pytest
 
 from marl_cluster.config import EnvConfig, SimConfig
 from marl_cluster.env import ClusterEnv
-from marl_cluster.sim import maps, physics
+from marl_cluster.sim import maps
 from marl_cluster.sim.types import HOLD, LOSS, RUNNING, TIMEOUT
-from tests.conftest import place
+from tests.conftest import place, tick
 
-tick = jax.jit(physics.tick)
 POINT = maps.DEFENSE.objective  # (32, 10, radius 4)
 
 

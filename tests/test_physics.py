@@ -7,12 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from marl_cluster.sim import physics
 from marl_cluster.sim.types import LOSS, MOVE, RUNNING, WIN
 from marl_cluster.sim.units import STALKER
-from tests.conftest import arena, place
-
-tick = jax.jit(physics.tick)
+from tests.conftest import arena, place, tick
 
 
 def run_until_done(state, params, max_ticks=2000):

@@ -8,16 +8,14 @@ a second is 0.258125 cells a tick; a shot every ceil(1.34 * 16) = 22 ticks.
 
 from __future__ import annotations
 
-import jax
 import numpy as np
 import pytest
 
-from marl_cluster.sim import maps, physics
+from marl_cluster.sim import maps
 from marl_cluster.sim.types import ATTACK_MOVE, HOLD, MOVE
 from marl_cluster.sim.units import STALKER
-from tests.conftest import ARENA, arena, place
+from tests.conftest import ARENA, arena, place, tick
 
-tick = jax.jit(physics.tick)
 STEP = STALKER.speed / 16  # cells a tick
 REACH = STALKER.range + 2 * STALKER.radius  # 7.25 between centres
 ACQUIRE = maps.ACQUIRE_RANGE + 2 * STALKER.radius  # 10.25 between centres
