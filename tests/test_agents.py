@@ -5,6 +5,7 @@ that must learn."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import flax.linen
 import jax
@@ -89,29 +90,40 @@ def fake_obs(key, g=4, r=16, u=12, mask=None):
     )
 
 
+@functools.cache
+def net_and_variables(preset: str):
+    """The preset's network and its parameters for `fake_obs` shapes (initialising compiles the
+    orthogonal initialisers' QR, so the tests share one)."""
+    cfg = networks.PRESETS[preset]
+    net = networks.ActorCritic(cfg)
+    obs = fake_obs(jax.random.PRNGKey(0), r=cfg.resolution)
+    return net, jax.jit(net.init)(jax.random.PRNGKey(1), obs)
+
+
 @pytest.mark.parametrize("preset", ["smoke", "fast"])
 def test_every_parameter_shapes_the_output(preset):
     """Every weight gets a gradient from the policy's and the critic's outputs, and a group's
     move depends on its own image: no layer is cut off from the output."""
-    cfg = networks.PRESETS[preset]
-    net = networks.ActorCritic(cfg)
-    obs = fake_obs(jax.random.PRNGKey(0), r=cfg.resolution)
-    variables = net.init(jax.random.PRNGKey(1), obs)
-    logits, value = net.apply(variables, obs)
+    net, variables = net_and_variables(preset)
+    obs = fake_obs(jax.random.PRNGKey(0), r=networks.PRESETS[preset].resolution)
+    w = jax.random.normal(jax.random.PRNGKey(2), (4, 4))
+
+    @jax.jit
+    def run(params, obs):
+        def out(params):
+            lg, v = net.apply({"params": params}, obs)
+            return (lg * w).sum() + v, (lg, v)
+
+        grads, (logits, value) = jax.grad(out, has_aux=True)(params)
+        moved = obs.replace(local=obs.local.at[2].set(jnp.flip(obs.local[2], axis=0)))
+        return grads, logits, value, net.apply({"params": params}, moved)[0]
+
+    grads, logits, value, moved_logits = run(variables["params"], obs)
     assert logits.shape == (4, 4) and value.shape == ()
-    w = jax.random.normal(jax.random.PRNGKey(2), logits.shape)
-
-    def out(params):
-        lg, v = net.apply({"params": params}, obs)
-        return (lg * w).sum() + v
-
-    grads = jax.grad(out)(variables["params"])
     dead = [jax.tree_util.keystr(p) for p, g in jax.tree_util.tree_leaves_with_path(grads)
             if not np.any(np.asarray(g) != 0)]
     assert not dead, dead
-    moved = obs.replace(local=obs.local.at[2].set(jnp.flip(obs.local[2], axis=0)))
-    l2, _ = net.apply(variables, moved)
-    assert float(jnp.abs(l2[2] - logits[2]).max()) > 1e-4
+    assert float(jnp.abs(moved_logits[2] - logits[2]).max()) > 1e-4
 
 
 def test_paper_preset_is_table_1_with_batch_norm():
@@ -128,11 +140,9 @@ def test_paper_preset_is_table_1_with_batch_norm():
 
 
 def test_a_dead_groups_input_changes_nothing():
-    cfg = networks.PRESETS["smoke"]
-    net = networks.ActorCritic(cfg)
+    net, variables = net_and_variables("smoke")
     mask = jnp.array([True, False, True, True])
     obs = fake_obs(jax.random.PRNGKey(0), mask=mask)
-    variables = net.init(jax.random.PRNGKey(1), obs)
     l1, v1 = net.apply(variables, obs)
     noisy = obs.replace(
         local=obs.local.at[1].set(jax.random.uniform(jax.random.PRNGKey(9), obs.local[1].shape) * 5),

@@ -174,7 +174,8 @@ class UnitSource:
 @dataclasses.dataclass(frozen=True)
 class ImageBuffer:
     """Keeps the observation images as float16. The default: rasterising once, in the rollout,
-    is cheaper than once per epoch, and float16 halves what the images hold."""
+    is cheaper than once per epoch, and float16 halves what the images hold. What it holds grows
+    with battles x steps x groups x resolution^2."""
 
     env: ClusterEnv
     params: EnvParams
@@ -190,7 +191,8 @@ class ImageBuffer:
 @dataclasses.dataclass(frozen=True)
 class UnitBuffer:
     """Keeps unit positions, health, shields and groups; `load` re-rasterises the images, once
-    per epoch. Its size does not grow with groups x resolution^2, which the images' does."""
+    per epoch. What it holds does not grow with groups x resolution^2, so with many groups (the
+    independent decomposition, large armies) it keeps the peak memory down."""
 
     env: ClusterEnv
     params: EnvParams
