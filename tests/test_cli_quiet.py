@@ -1,6 +1,6 @@
-"""No command prints noise: every CLI's --help starts with its own usage line, with nothing on
-stdout before it and nothing on stderr; importing the package and building the brax adapter prints
-nothing (brax's "Failed to import warp" lines included)."""
+"""No command prints noise: every CLI's --help (experiments/ and benchmarks/) starts with its own
+usage line, with nothing on stdout before it and nothing on stderr; importing every module and
+building the brax adapter print nothing (brax's "Failed to import warp" lines included)."""
 
 from __future__ import annotations
 
@@ -11,12 +11,13 @@ import sys
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLIS = ("run", "evaluate", "replay", "sweep", "report", "lanes")
+CLIS = tuple(f"experiments.{c}" for c in ("run", "evaluate", "replay", "sweep", "report", "lanes")) + tuple(
+    f"benchmarks.{c}" for c in ("env_throughput", "kmeans_throughput", "train_throughput"))
 
 IMPORT_ALL = """
 import importlib, pkgutil
-import marl_cluster, experiments
-for pkg in (marl_cluster, experiments):
+import marl_cluster, experiments, benchmarks
+for pkg in (marl_cluster, experiments, benchmarks):
     for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
         importlib.import_module(m.name)
 """
@@ -41,7 +42,7 @@ def _env():
 @pytest.fixture(scope="module")
 def outputs():
     """Every command at once (each is its own interpreter): name -> (returncode, stdout, stderr)."""
-    cmds = {f"{c} --help": [sys.executable, "-m", f"experiments.{c}", "--help"] for c in CLIS}
+    cmds = {f"{c} --help": [sys.executable, "-m", c, "--help"] for c in CLIS}
     cmds["import everything"] = [sys.executable, "-c", IMPORT_ALL]
     cmds["brax adapter"] = [sys.executable, "-c", BRAX_ADAPTER]
     procs = {k: subprocess.Popen(v, cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -62,7 +63,7 @@ def outputs():
 def test_help_prints_usage_first_and_nothing_else(outputs, cli):
     rc, out, err = outputs[f"{cli} --help"]
     assert rc == 0, err
-    assert out.startswith(f"usage: python -m experiments.{cli}"), out[:300]
+    assert out.startswith(f"usage: python -m {cli}"), out[:300]
     assert err == ""
 
 
