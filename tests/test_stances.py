@@ -144,7 +144,7 @@ def test_targeting_rule_picks_the_enemy_it_names(side, rule, chosen):
 
 def test_weakest_with_nothing_in_range_fires_at_nothing():
     sc = maps.make_scenario(ARENA, 1, 1, ally_targeting="weakest")
-    s = place(sc, [[10.0, 20.0], [10.0 + REACH + 0.01, 20.0]]).replace()
+    s = place(sc, [[10.0, 20.0], [10.0 + REACH + 0.01, 20.0]])
     _, info = tick(s, sc.params)
     assert not np.asarray(info.fired).any()
     assert np.asarray(info.shot_target).tolist() == [-1, -1]
