@@ -3,12 +3,18 @@
     python -m benchmarks.train_throughput                         # fast + paper, k=4 + independent, hill
     python -m benchmarks.train_throughput --presets fast --ks 4 --devices 1 2 --json
     python -m benchmarks.train_throughput --presets fast --ks 4 --buffers images units
+    python -m benchmarks.train_throughput --presets fast --ks 45 --buffers images units --interleave
 
 A decision is one battle advancing one decision step (frame_skip ticks). One update is a rollout
 of n_steps decisions in every battle (cluster -> observe -> network -> execute -> ticks) and the
 PPO epochs over it, so decisions per second = battles x n_steps / seconds per update. Each
 configuration runs in a fresh subprocess, so its compile time and peak RSS are its own. `k` 45
 means the independent decomposition (every allied unit its own group).
+
+`--interleave` compiles every configuration in one process instead and times their updates in
+turn, round after round (the order reversed every other round), so load from other work on a
+shared machine falls on all of them alike; it prints each one's median and its ratio to the
+first. Peak RSS is then the process's, not a configuration's.
 """
 
 from __future__ import annotations
@@ -27,15 +33,13 @@ COLUMNS = [
 ]
 
 
-def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str, repeats: int) -> dict:
-    """Time `repeats` PPO updates of one configuration (in a fresh process)."""
-    from marl_cluster import parallel
-
-    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+def build(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str):
+    """(config, groups per battle, compiled update, initial state, compile seconds) of one
+    configuration."""
     import dataclasses
     import time
 
-    from benchmarks.common import peak_rss_mb, time_compiled
+    from marl_cluster import parallel
     from marl_cluster.agents.train import compile_trainer, make_train
     from marl_cluster.env import default_train_config
 
@@ -43,13 +47,24 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
     cfg = default_train_config(map_name, preset, n_battles=battles, decomposition=decomposition,
                                k=4 if k == 45 else k)
     cfg = dataclasses.replace(cfg, buffer=buffer)
-    devs = parallel.resolve_devices(devices)
     trainer = make_train(cfg)
-    compiled = compile_trainer(trainer, devs)
+    compiled = compile_trainer(trainer, parallel.resolve_devices(devices))
     state = compiled.init()
     t0 = time.perf_counter()
     update = compiled.update.lower(state).compile()
-    compile_s = time.perf_counter() - t0
+    return cfg, trainer.env.n_groups, update, state, time.perf_counter() - t0
+
+
+def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str, repeats: int) -> dict:
+    """Time `repeats` PPO updates of one configuration (in a fresh process)."""
+    from marl_cluster import parallel
+
+    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    from benchmarks.common import peak_rss_mb, time_compiled
+
+    cfg, groups, update, state, compile_s = build(map_name, preset, k, battles, devices, buffer)
+    decomposition = "independent" if k == 45 else "kmeans"
+    devs = parallel.resolve_devices(devices)
     box = [state]
 
     def run():
@@ -58,12 +73,48 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
 
     median, times = time_compiled(run, repeats)
     return {
-        "map": map_name, "preset": preset, "decomposition": decomposition, "groups": trainer.env.n_groups,
+        "map": map_name, "preset": preset, "decomposition": decomposition, "groups": groups,
         "battles": battles, "devices": len(devs), "buffer": buffer, "n_steps": cfg.n_steps,
         "n_epochs": cfg.n_epochs, "decisions_per_update": cfg.steps_per_update,
         "decisions_per_s": cfg.steps_per_update / median, "update_s": median, "update_times_s": times,
         "compile_s": compile_s, "peak_rss_mb": peak_rss_mb(),
     }
+
+
+def interleave(map_name: str, grid: list[tuple], repeats: int) -> list[dict]:
+    """Every configuration of `grid` in this process, their updates timed in turn (see the module
+    docstring); one row per configuration with its median seconds per update."""
+    from marl_cluster import parallel
+
+    parallel.use_host_devices(max(max(g[3] for g in grid), os.cpu_count() or 1))
+    import statistics
+    import time
+
+    import jax
+
+    runs = []
+    for p, k, b, d, buf in grid:
+        print(f"  compiling {map_name},{p},{k},{b},{d},{buf} ...", file=sys.stderr, flush=True)
+        cfg, groups, update, state, compile_s = build(map_name, p, k, b, d, buf)
+        state, _ = update(state)  # warm-up
+        jax.block_until_ready(state)
+        runs.append({"cfg": cfg, "update": update, "state": state, "times": [],
+                     "row": {"map": map_name, "preset": p, "groups": groups, "battles": b,
+                             "devices": d, "buffer": buf, "compile_s": compile_s}})
+    for r in range(repeats):
+        for run in runs if r % 2 == 0 else runs[::-1]:
+            t0 = time.perf_counter()
+            run["state"], _ = run["update"](run["state"])
+            jax.block_until_ready(run["state"])
+            run["times"].append(time.perf_counter() - t0)
+    rows = []
+    for run in runs:
+        median = statistics.median(run["times"])
+        rows.append({**run["row"], "decomposition": run["cfg"].env.decomposition,
+                     "update_s": median, "update_times_s": run["times"],
+                     "decisions_per_s": run["cfg"].steps_per_update / median,
+                     "vs_first": median / statistics.median(runs[0]["times"])})
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--buffers", nargs="+", default=["images"], help="images | units")
     ap.add_argument("--repeats", type=int, default=3, help="timed updates per configuration")
     ap.add_argument("--json", action="store_true", help="one JSON object per configuration")
+    ap.add_argument("--interleave", action="store_true",
+                    help="time all configurations in turn in one process (median and ratio to the first)")
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
     args = ap.parse_args(argv)
     if args.one:
@@ -103,6 +156,11 @@ def main(argv: list[str] | None = None) -> int:
                 ap.error(f"--battles {b} is not divisible by --devices {d}")
     grid = [(p, k, b, d, buf) for p in args.presets for k in args.ks for b in args.battles
             for buf in args.buffers for d in args.devices]
+    if args.interleave:
+        rows = interleave(args.map, grid, args.repeats)
+        cols = [c for c in COLUMNS if c[0] != "peak_rss_mb"] + [("vs_first", ".3f")]
+        emit(rows, cols, args.json)
+        return 0
     rows = []
     for p, k, b, d, buf in grid:
         one = f"{args.map},{p},{k},{b},{d},{buf}"
