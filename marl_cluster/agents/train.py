@@ -497,9 +497,9 @@ def compile_trainer(trainer: Trainer, devices) -> Compiled:
     stack = jax.jit(lambda ms: jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *ms), out_shardings=replicated)
 
     def chunk(state: TrainState):
-        # A host loop, not a scan of updates: it costs nothing measurable against the fused scan
-        # for `fast` (docs/performance.md), compiles one update instead of two programs, and it is
-        # the only fast path for nets with real convolutions (see `Parts.unroll`).
+        # A host loop, not a `lax.scan` of updates: for `fast` the two ran at the same speed
+        # (docs/performance.md), the loop compiles one program instead of two, and a scan of
+        # updates is slow for nets with real convolutions (see `Parts.unroll`). One path for all.
         ms = []
         for _ in range(cfg.updates_per_chunk):
             state, m = update(state)
