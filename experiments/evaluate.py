@@ -14,6 +14,7 @@ import os
 import sys
 
 from marl_cluster import cli, evaluation, runs
+from marl_cluster.config import STANCE_NAMES, EnvConfig
 from marl_cluster.sim.maps import MAPS
 from marl_cluster.sim.scripted import POLICIES, REFERENCE
 
@@ -36,8 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", default="blob",
                     help=f"scripted army ({', '.join(POLICIES)}), or 'groups': a group-level policy through the env")
     ap.add_argument("--k", type=int, default=3, help="groups, for --policy groups")
-    ap.add_argument("--stance", default="move",
-                    help="how group members follow, for --policy groups (move | attack_move)")
+    ap.add_argument("--stance", default=EnvConfig.stance,
+                    help=f"how group members follow, for --policy groups ({' | '.join(STANCE_NAMES)}; "
+                         "default the environment's)")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frame-skip", type=int, default=8)

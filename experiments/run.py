@@ -14,12 +14,10 @@ with a 95% interval) and eval.gif (one evaluation battle).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import time
 
-from marl_cluster import cli, runs
+from marl_cluster import cli, run_loop, runs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parallel.use_host_devices()
     ap = cli.ArgumentParser(prog="python -m experiments.run", description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+                            formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("map", nargs="?", default="hill")
     ap.add_argument("--decomposition", default="kmeans", help="kmeans | independent | grid")
     ap.add_argument("--k", type=int, default=4, help="groups (kmeans, grid)")
@@ -74,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from marl_cluster.config import config_to_dict
 
-        devices = mesh_devices(args.devices)
+        devices = run_loop.mesh_devices(args.devices)
         parallel.check_divisible("--battles (n_battles)", cfg.env.sim.n_battles, len(devices))
         if distributed.is_primary():
             runs.prepare_run_dir(out, config_to_dict(cfg), args.resume)
@@ -83,119 +81,9 @@ def main(argv: list[str] | None = None) -> int:
             runs.read_metrics(out)  # garbled rows stop the run here, before anything compiles
     except ValueError as e:
         ap.error(str(e))
-    return train(cfg, out, args, devices)
-
-
-def mesh_devices(per_process: int | None) -> list:
-    """The first `per_process` local devices of every process (all if None), in process order."""
-    import jax
-
-    from marl_cluster import parallel
-
-    mine = parallel.resolve_devices(per_process)
-    n = len(mine)
-    by_process = {}
-    for d in jax.devices():
-        by_process.setdefault(d.process_index, []).append(d)
-    return [d for p in sorted(by_process) for d in by_process[p][:n]]
-
-
-def train(cfg, out: str, args, devices) -> int:
-    import jax
-    import numpy as np
-    from tqdm import tqdm
-
-    from marl_cluster import distributed, evaluation, metrics
-    from marl_cluster.agents.train import compile_trainer, make_train
-    from marl_cluster.checkpoint import RunCheckpoints
-
-    primary = distributed.is_primary()
-    trainer = make_train(cfg)
-    compiled = compile_trainer(trainer, devices)
-    state = compiled.init()
-    ckpt = RunCheckpoints(out)
-    start_update = 0
-    if args.resume:
-        try:
-            start_update, state = ckpt.restore_latest(state)
-        except (FileNotFoundError, RuntimeError) as e:
-            return cli.fail(e)
-    if primary:
-        csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if args.resume else None)
-        tb = metrics.TensorBoard(os.path.join(out, "tb"))
-    per_chunk = cfg.updates_per_chunk
-    n_chunks = cfg.n_chunks
-    done_chunks = start_update // per_chunk
-    # judge "best" and "solved" on each seed's latest >= 100 episodes, not on one sparse chunk; a
-    # resumed run replays its metrics so that both carry on exactly where they stopped
-    window = metrics.WinWindow(cfg.n_seeds)
-    best = -1.0
-    if args.resume and os.path.exists(os.path.join(out, "metrics.csv")):
-        past = [r for r in metrics.read_csv(os.path.join(out, "metrics.csv")) if r["update"] <= start_update]
-        for u in sorted({r["update"] for r in past}):
-            window.add([r for r in past if r["update"] == u])
-            if window.full().all():
-                best = max(best, window.mean())
-    bar = tqdm(total=n_chunks * per_chunk * cfg.steps_per_update, initial=done_chunks * per_chunk *
-               cfg.steps_per_update, unit="step", unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map,
-               disable=not primary)
-    t0 = time.perf_counter()
-    status = "budget spent" if args.max_chunks is None else "paused"
-    last = n_chunks if args.max_chunks is None else min(n_chunks, done_chunks + args.max_chunks)
-    for c in range(done_chunks, last):
-        tc = time.perf_counter()
-        new_state, m = compiled.chunk(state)
-        jax.block_until_ready(new_state)
-        m = distributed.host_copy(m)
-        if not bool(np.all(np.asarray(m.params_finite))):
-            bad = int(np.argmin(np.asarray(m.params_finite).all(axis=1)))
-            print(f"\nerror: NaN or inf in the parameters of seed {bad} during updates "
-                  f"{c * per_chunk + 1}-{(c + 1) * per_chunk}; stopped, the last good checkpoint is kept "
-                  f"(update {c * per_chunk})", file=sys.stderr)
-            status = "nan"
-            break
-        state = new_state
-        update = (c + 1) * per_chunk
-        dt = time.perf_counter() - tc
-        sps = per_chunk * cfg.steps_per_update * cfg.n_seeds / dt
-        rows = metrics.chunk_rows(m, update, update * cfg.steps_per_update, time.perf_counter() - t0, sps)
-        if primary:
-            csv.write(rows)
-            tb.write(rows)
-        window.add(rows)
-        win = window.rates()
-        mean_win = window.mean()
-        # the first checkpoint is also the first "best", until every seed has 100 episodes to be
-        # judged on (before that a seed's rate can be 1.00 off its first three episodes)
-        measured = bool(window.full().all())
-        is_best = (measured and mean_win > best) or ckpt.best.latest_step() is None
-        best = max(best, mean_win) if measured else best
-        ckpt.save(update, state, best=bool(is_best))
-        bar.update(per_chunk * cfg.steps_per_update)
-        rets = [r["mean_return"] for r in rows if np.isfinite(r["mean_return"])]
-        bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
-        if measured and win.min() >= args.target_win_rate:
-            status = "solved"
-            break
-    bar.close()
-    ckpt.close()
-    if not primary:
-        return 1 if status == "nan" else 0
-    tb.close()
-    rows = metrics.read_csv(os.path.join(out, "metrics.csv"))
-    if rows:
-        metrics.plot_curves({cfg.env.decomposition: metrics.over_last_episodes(rows)},
-                            os.path.join(out, "curves.png"),
-                            title=f"{cfg.env.sim.map} ({cfg.env.decomposition}): last 100 episodes, mean over "
-                                  "seeds, min-max shaded")
-    summary = evaluation.evaluate_run(trainer, state, cfg, out, args.eval_episodes)
-    if not args.no_gif:
-        evaluation.save_policy_gif(trainer, state, cfg, os.path.join(out, "eval.gif"))
-    summary["stopped"] = status
-    summary["train_wall_s"] = time.perf_counter() - t0
-    runs.write_json(os.path.join(out, "eval.json"), summary)
-    print(json.dumps(summary))
-    return 1 if status == "nan" else 0
+    opts = run_loop.RunOptions(resume=args.resume, target_win_rate=args.target_win_rate,
+                               eval_episodes=args.eval_episodes, gif=not args.no_gif, max_chunks=args.max_chunks)
+    return run_loop.train_run(cfg, out, devices, opts)
 
 
 if __name__ == "__main__":

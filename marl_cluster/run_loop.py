@@ -1,0 +1,148 @@
+"""The host side of a training run: chunks of jitted updates, metrics, checkpoints, the stop rules
+and the final evaluation. `experiments.run` is its command line; a script can call `train_run`.
+
+Between chunks the host writes the metrics, saves the latest checkpoint (and the best, by the
+100-episode training win rate), stops on a NaN in the parameters (keeping the last good
+checkpoint) or once every seed is solved, and finally writes curves.png, eval.json and eval.gif.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+
+from marl_cluster import cli, runs
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """How one invocation of a run behaves (the config says what is trained)."""
+
+    resume: bool = False  # continue from the latest checkpoint
+    target_win_rate: float = 0.9  # stop once every seed's 100-episode win rate reaches this (> 1: never)
+    eval_episodes: int = 1000
+    gif: bool = True
+    max_chunks: int | None = None  # stop after this many chunks of this invocation (continue with resume)
+
+
+def mesh_devices(per_process: int | None) -> list:
+    """The first `per_process` local devices of every process (all if None), in process order."""
+    import jax
+
+    from marl_cluster import parallel
+
+    n = len(parallel.resolve_devices(per_process))
+    by_process = {}
+    for d in jax.devices():
+        by_process.setdefault(d.process_index, []).append(d)
+    return [d for p in sorted(by_process) for d in by_process[p][:n]]
+
+
+def _replay_window(window, out: str, start_update: int) -> float:
+    """Feed a resumed run's metrics up to `start_update` into `window`; the best mean win rate they
+    reached (-1 if no full window), so "best" and "solved" carry on exactly where the run stopped."""
+    from marl_cluster import metrics
+
+    best = -1.0
+    path = os.path.join(out, "metrics.csv")
+    if not os.path.exists(path):
+        return best
+    past = [r for r in metrics.read_csv(path) if r["update"] <= start_update]
+    for u in sorted({r["update"] for r in past}):
+        window.add([r for r in past if r["update"] == u])
+        if window.full().all():
+            best = max(best, window.mean())
+    return best
+
+
+def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> int:
+    """Train `cfg` into the (already claimed) run directory `out` over `devices`; 0 on success, 1
+    after a NaN stop, 2 when there is nothing to resume."""
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from marl_cluster import distributed, evaluation, metrics
+    from marl_cluster.agents.train import compile_trainer, make_train
+    from marl_cluster.checkpoint import RunCheckpoints
+
+    primary = distributed.is_primary()
+    trainer = make_train(cfg)
+    compiled = compile_trainer(trainer, devices)
+    state = compiled.init()
+    ckpt = RunCheckpoints(out)
+    start_update = 0
+    if opts.resume:
+        try:
+            start_update, state = ckpt.restore_latest(state)
+        except (FileNotFoundError, RuntimeError) as e:
+            return cli.fail(e)
+    if primary:
+        csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if opts.resume else None)
+        tb = metrics.TensorBoard(os.path.join(out, "tb"))
+    per_chunk = cfg.updates_per_chunk
+    steps_per_chunk = per_chunk * cfg.steps_per_update
+    done_chunks = start_update // per_chunk
+    # "best" and "solved" are judged on each seed's latest >= 100 episodes, not on one sparse chunk
+    window = metrics.WinWindow(cfg.n_seeds)
+    best = _replay_window(window, out, start_update) if opts.resume else -1.0
+    bar = tqdm(total=cfg.n_chunks * steps_per_chunk, initial=done_chunks * steps_per_chunk, unit="step",
+               unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map, disable=not primary)
+    t0 = time.perf_counter()
+    status = "budget spent" if opts.max_chunks is None else "paused"
+    last = cfg.n_chunks if opts.max_chunks is None else min(cfg.n_chunks, done_chunks + opts.max_chunks)
+    for c in range(done_chunks, last):
+        tc = time.perf_counter()
+        new_state, m = compiled.chunk(state)
+        jax.block_until_ready(new_state)
+        m = distributed.host_copy(m)
+        if not bool(np.all(np.asarray(m.params_finite))):
+            bad = int(np.argmin(np.asarray(m.params_finite).all(axis=1)))
+            print(f"\nerror: NaN or inf in the parameters of seed {bad} during updates "
+                  f"{c * per_chunk + 1}-{(c + 1) * per_chunk}; stopped, the last good checkpoint is kept "
+                  f"(update {c * per_chunk})", file=sys.stderr)
+            status = "nan"
+            break
+        state = new_state
+        update = (c + 1) * per_chunk
+        sps = steps_per_chunk * cfg.n_seeds / (time.perf_counter() - tc)
+        rows = metrics.chunk_rows(m, update, update * cfg.steps_per_update, time.perf_counter() - t0, sps)
+        if primary:
+            csv.write(rows)
+            tb.write(rows)
+        window.add(rows)
+        mean_win = window.mean()
+        # the first checkpoint is also the first "best", until every seed has 100 episodes to be
+        # judged on (before that a seed's rate can be 1.00 off its first three episodes)
+        measured = bool(window.full().all())
+        is_best = (measured and mean_win > best) or ckpt.best.latest_step() is None
+        best = max(best, mean_win) if measured else best
+        ckpt.save(update, state, best=bool(is_best))
+        bar.update(steps_per_chunk)
+        rets = [r["mean_return"] for r in rows if np.isfinite(r["mean_return"])]
+        bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
+        if measured and window.rates().min() >= opts.target_win_rate:
+            status = "solved"
+            break
+    bar.close()
+    ckpt.close()
+    if not primary:
+        return 1 if status == "nan" else 0
+    tb.close()
+    rows = metrics.read_csv(os.path.join(out, "metrics.csv"))
+    if rows:
+        metrics.plot_curves({cfg.env.decomposition: metrics.over_last_episodes(rows)},
+                            os.path.join(out, "curves.png"),
+                            title=f"{cfg.env.sim.map} ({cfg.env.decomposition}): last 100 episodes, mean over "
+                                  "seeds, min-max shaded")
+    summary = evaluation.evaluate_run(trainer, state, cfg, out, opts.eval_episodes)
+    if opts.gif:
+        evaluation.save_policy_gif(trainer, state, cfg, os.path.join(out, "eval.gif"))
+    summary["stopped"] = status
+    summary["train_wall_s"] = time.perf_counter() - t0
+    runs.write_json(os.path.join(out, "eval.json"), summary)
+    print(json.dumps(summary))
+    return 1 if status == "nan" else 0
