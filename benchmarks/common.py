@@ -60,3 +60,25 @@ def run_isolated(module: str, one: str, extra: list[str]) -> dict | None:
         print(out.stderr, file=sys.stderr)
         return None
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run_grid(module: str, configs: list[str], extra: list[str], columns: list[tuple[str, str]], as_json: bool,
+             headline: str) -> list[dict] | None:
+    """Run every configuration of `configs` in a fresh process (`run_isolated`), streaming each row
+    as JSON (`as_json`) or a progress line showing the row's `headline` key, then the table; the
+    rows, or None as soon as one configuration fails."""
+    rows = []
+    for one in configs:
+        print(f"  running {one} ...", file=sys.stderr, flush=True)
+        row = run_isolated(module, one, extra)
+        if row is None:
+            return None
+        rows.append(row)
+        if as_json:
+            emit([row], columns, True)
+        else:
+            print(f"  {one}: {row[headline]:,.0f} {headline.replace('_per_s', '/s').replace('_', ' ')}",
+                  file=sys.stderr)
+    if not as_json:
+        emit(rows, columns, False)
+    return rows

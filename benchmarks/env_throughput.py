@@ -15,7 +15,7 @@ import json
 import os
 import sys
 
-from benchmarks.common import emit, run_isolated
+from benchmarks.common import run_grid
 
 COLUMNS = [
     ("map", ""),
@@ -44,10 +44,14 @@ def measure(map_name: str, batch: int, devices: int, chunk: int, ticks: int, fra
     from benchmarks.common import peak_rss_mb, time_compiled, tree_mb
     from marl_cluster.sim import maps, rollout, scripted
 
-    try:
-        scenario = maps.make_scenario(map_name, 45, 45)
-    except ValueError:  # a map too small for 45 enemies runs at its own enemy count
-        scenario = maps.make_scenario(map_name, 45)
+    scenario = None
+    # 45 v 45 where the map can place it, else 45 against the map's enemies, else its own armies
+    for armies in ((45, 45), (45, None), (None, None)):
+        try:
+            scenario = maps.make_scenario(map_name, *armies)
+            break
+        except ValueError:
+            continue
     devs = parallel.resolve_devices(devices)
     parallel.check_divisible("batch", batch, len(devs))
     controller = scripted.get_controller("blob", map_name)
@@ -187,24 +191,14 @@ def main(argv: list[str] | None = None) -> int:
     for b in args.batches:
         if b < 1:
             ap.error(f"--batches must be positive, got {b}")
-    rows = []
     extra = args.resolutions if args.decision else [None]
     columns = DECISION_COLUMNS if args.decision else COLUMNS
-    grid = [(m, b, d, r) for m in args.maps for b in args.batches for d in args.devices for r in extra]
-    for m, b, d, r in grid:
-        one = f"{m},{b},{d}" + (f",{r}" if r else "")
-        row = run_isolated("benchmarks.env_throughput", one,
-                           ["--k", str(args.k), "--chunk", str(args.chunk), "--ticks", str(args.ticks),
-                            "--frame-skip", str(args.frame_skip), "--repeats", str(args.repeats)])
-        if row is None:
-            return 1
-        rows.append(row)
-        if args.json:
-            emit([row], columns, True)
-        else:
-            print(f"  {one}: {row['world_steps_per_s']:,.0f} world steps/s", file=sys.stderr)
-    if not args.json:
-        emit(rows, columns, False)
+    configs = [f"{m},{b},{d}" + (f",{r}" if r else "")
+               for m in args.maps for b in args.batches for d in args.devices for r in extra]
+    flags = ["--k", str(args.k), "--chunk", str(args.chunk), "--ticks", str(args.ticks),
+             "--frame-skip", str(args.frame_skip), "--repeats", str(args.repeats)]
+    if run_grid("benchmarks.env_throughput", configs, flags, columns, args.json, "world_steps_per_s") is None:
+        return 1
     return 0
 
 

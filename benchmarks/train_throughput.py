@@ -24,7 +24,7 @@ import json
 import os
 import sys
 
-from benchmarks.common import emit, run_isolated
+from benchmarks.common import emit, run_grid
 
 COLUMNS = [
     ("map", ""), ("preset", ""), ("decomposition", ""), ("groups", "d"), ("battles", "d"), ("devices", "d"),
@@ -161,20 +161,12 @@ def main(argv: list[str] | None = None) -> int:
         cols = [c for c in COLUMNS if c[0] != "peak_rss_mb"] + [("vs_first", ".3f")]
         emit(rows, cols, args.json)
         return 0
-    rows = []
-    for p, k, b, d, buf in grid:
-        one = f"{args.map},{p},{k},{b},{d},{buf}"
-        print(f"  running {one} ...", file=sys.stderr, flush=True)
-        row = run_isolated("benchmarks.train_throughput", one, ["--repeats", str(args.repeats)])
-        if row is None:
-            return 1
-        rows.append(row)
-        if args.json:
-            emit([row], COLUMNS, True)
-        else:
-            print(f"  {one}: {row['decisions_per_s']:,.0f} decisions/s", file=sys.stderr)
+    configs = [f"{args.map},{p},{k},{b},{d},{buf}" for p, k, b, d, buf in grid]
+    rows = run_grid("benchmarks.train_throughput", configs, ["--repeats", str(args.repeats)], COLUMNS, args.json,
+                    "decisions_per_s")
+    if rows is None:
+        return 1
     if not args.json:
-        emit(rows, COLUMNS, False)
         base = {(r["preset"], r["groups"], r["battles"], r["buffer"]): r for r in rows if r["devices"] == 1}
         for r in rows:
             b = base.get((r["preset"], r["groups"], r["battles"], r["buffer"]))
