@@ -246,6 +246,19 @@ class EnvConfig:
     # block anywhere in the map's `spawn_region` instead of its usual place (the map must have
     # one). Evaluation always uses the usual start (EnvParams.spawn_spread = 0).
     spawn_spread: float = 0.0
+    # Learner options under test (issue 13); each default keeps the published behaviour.
+    # time_in_obs: add the fraction of the episode's time limit still left (`Observation.time_left`,
+    # 1 at the start, 0 at the limit) to every group's features and to the critic. Episodes end on
+    # a clock the policy cannot otherwise see, so without it neither the value of a state nor the
+    # choice between pressing on and waiting can depend on the time left. Off, the network and its
+    # parameter tree are exactly today's.
+    time_in_obs: bool = False
+    # shaping_gamma: None gives today's shaping term phi(s') - phi(s); a number g gives
+    # g * phi(s') - phi(s) (phi = 0 at the end). Only with g equal to PPO's gamma does the
+    # shaping sum to -phi(s0) in every discounted return, which is what makes it policy-invariant
+    # (Ng et al. 1999); undiscounted it pays a little for standing still under gamma < 1.
+    # `TrainConfig.discount_shaping` sets it to the trainer's gamma.
+    shaping_gamma: float | None = None
 
     def __post_init__(self):
         c = "EnvConfig"
@@ -265,6 +278,10 @@ class EnvConfig:
         for f in ("win_bonus", "loss_penalty", "timeout_penalty", "approach_shaping"):
             check_float(c, f, getattr(self, f), 0.0)
         check_float(c, "spawn_spread", self.spawn_spread, 0.0, 1.0)
+        if not isinstance(self.time_in_obs, bool):
+            raise ValueError(f"{c}.time_in_obs must be true or false, got {self.time_in_obs!r}")
+        if self.shaping_gamma is not None:
+            check_float(c, "shaping_gamma", self.shaping_gamma, 0.0, 1.0)
 
     @property
     def image_resolution(self) -> int:
@@ -280,6 +297,8 @@ class EnvConfig:
 # --------------------------------------------------------------------------------------- train
 TRAIN_BATTLES = 256  # default battles side by side for training (SimConfig's 1024 is for the env alone)
 BUFFER_NAMES = ("images", "units")
+HEAD_NAMES = ("tanh", "linear")  # TrainConfig.head
+LR_SCHEDULES = ("anneal_total", "constant", "anneal_fixed")  # TrainConfig.lr_schedule
 
 
 @dataclasses.dataclass(frozen=True)
@@ -297,13 +316,31 @@ class TrainConfig:
     n_epochs: int = 4
     n_minibatches: int = 4
     lr: float = 3e-4
-    anneal_lr: bool = True
+    anneal_lr: bool = True  # False: a constant learning rate, whatever lr_schedule says
+    # How the learning rate falls (with anneal_lr). "anneal_total" (today's): linearly to 0 over
+    # total_steps, so the same seed at two budgets sees two learning rates at the same update and
+    # learns two different things. "constant": lr throughout. "anneal_fixed": linearly to 0 over
+    # lr_anneal_steps decisions whatever total_steps is (0 after them), so a short run is the
+    # start of a long one and runs of different budgets compare update for update.
+    lr_schedule: str = "anneal_total"
+    lr_anneal_steps: int = 3_000_000  # decisions, the horizon of "anneal_fixed" (ignored otherwise)
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     vf_coef: float = 0.5
     ent_coef: float = 0.01
     max_grad_norm: float = 0.5
+    # The actor's output layer (agents.networks.ActorCritic), read as brax's tanh-Gaussian
+    # (move = tanh(N(loc, softplus(s) + 0.001))). "tanh" (today's): Dense + tanh, so loc and s lie in
+    # [-1, 1]: the mode tanh(loc) never exceeds tanh(1) = 0.76 (a group cannot be sent the full
+    # action_scale by the mode), and the pre-tanh std stays within [0.31, 1.31]. "linear": loc is
+    # the Dense output itself, so the mode reaches any point of (-1, 1); s = 3 tanh(raw / 3), so the
+    # pre-tanh std stays within (0.05, 3.05), bounded both ways with a gradient everywhere.
+    head: str = "tanh"
+    # discount_shaping: the environment's shaping uses this config's gamma (env.shaping_gamma =
+    # gamma, `resolved_env`), the policy-invariant form; an env.shaping_gamma set to another
+    # value is an error. False: env.shaping_gamma as given (None: today's undiscounted term).
+    discount_shaping: bool = False
     buffer: str = "images"  # what the rollout keeps: "images" (float16) or "units" (re-rasterised)
     updates_per_chunk: int = 10  # updates fused into one jitted call between host logs
     seed: int = 0
@@ -315,6 +352,10 @@ class TrainConfig:
             raise ValueError(f"{c}.env must be an EnvConfig, got {type(self.env).__name__}")
         check_choice(c, "preset", self.preset, PRESET_NAMES)
         check_choice(c, "buffer", self.buffer, BUFFER_NAMES)
+        check_choice(c, "head", self.head, HEAD_NAMES)
+        check_choice(c, "lr_schedule", self.lr_schedule, LR_SCHEDULES)
+        if not isinstance(self.discount_shaping, bool):
+            raise ValueError(f"{c}.discount_shaping must be true or false, got {self.discount_shaping!r}")
         for f in ("n_steps", "total_steps", "n_epochs", "n_minibatches", "updates_per_chunk", "n_seeds"):
             check_int(c, f, getattr(self, f))
         check_int(c, "seed", self.seed, 0)
@@ -336,6 +377,22 @@ class TrainConfig:
                 f"{c}.total_steps={self.total_steps} is less than one rollout "
                 f"({self.steps_per_update} decisions); raise total_steps"
             )
+        check_int(c, "lr_anneal_steps", self.lr_anneal_steps)
+        if self.lr_schedule == "anneal_fixed" and self.lr_anneal_steps < self.steps_per_update:
+            raise ValueError(
+                f"{c}.lr_anneal_steps={self.lr_anneal_steps} is less than one rollout "
+                f"({self.steps_per_update} decisions), so 'anneal_fixed' would never train; raise it"
+            )
+        if not self.anneal_lr and self.lr_schedule != "anneal_total":
+            raise ValueError(
+                f"{c}.anneal_lr=False means a constant learning rate, which contradicts "
+                f"lr_schedule={self.lr_schedule!r}; set lr_schedule alone"
+            )
+        if self.discount_shaping and self.env.shaping_gamma not in (None, self.gamma):
+            raise ValueError(
+                f"{c}.discount_shaping=True sets env.shaping_gamma to gamma={self.gamma}, but "
+                f"env.shaping_gamma={self.env.shaping_gamma}; unset one of them"
+            )
 
     @property
     def net(self) -> NetConfig:
@@ -344,10 +401,14 @@ class TrainConfig:
 
     @property
     def resolved_env(self) -> EnvConfig:
-        """`env` with its image resolution filled in from the preset where it sets none."""
-        if self.env.resolution is not None:
-            return self.env
-        return dataclasses.replace(self.env, resolution=self.net.resolution)
+        """`env` with its image resolution filled in from the preset where it sets none, and its
+        shaping discounted by `gamma` under `discount_shaping`."""
+        env = self.env
+        if env.resolution is None:
+            env = dataclasses.replace(env, resolution=self.net.resolution)
+        if self.discount_shaping:
+            env = dataclasses.replace(env, shaping_gamma=self.gamma)
+        return env
 
     @property
     def steps_per_update(self) -> int:

@@ -13,6 +13,8 @@ one move per group (ignored for empty groups). Reward per decision: (damage deal
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -145,18 +147,23 @@ class ClusterEnv:
 
     def observe(self, battle: BattleState, groups: Groups, params: EnvParams) -> Observation:
         """The observation of a battle and its groups."""
-        return self.observe_arrays(battle.pos, battle.health, battle.shield, groups, params)
+        return self.observe_arrays(battle.pos, battle.health, battle.shield, groups, params, battle.tick)
 
-    def observe_arrays(self, pos, health, shield, groups: Groups, params: EnvParams) -> Observation:
-        """`observe` from the few arrays it needs ([U, 2], [U], [U]), so a rollout buffer can keep
-        just those and re-rasterise in the update."""
+    def observe_arrays(self, pos, health, shield, groups: Groups, params: EnvParams, tick=None) -> Observation:
+        """`observe` from the few arrays it needs ([U, 2], [U], [U], and with `time_in_obs` the
+        battle's [] tick), so a rollout buffer can keep just those and re-rasterise in the update."""
         u = params.scenario.params.units
         frac = observe.health_fraction(health, shield, u.max_health, u.max_shield)
         terrain = params.terrain if self.config.terrain_channel else None
-        return observe.observe(
+        obs = observe.observe(
             pos, frac, groups, self.scenario.n_allies, params.scenario.params.size, self.config.image_resolution,
             terrain,
         )
+        if self.config.time_in_obs:
+            if tick is None:
+                raise ValueError("EnvConfig.time_in_obs: observe_arrays needs the battle's tick")
+            obs = obs.replace(time_left=observe.time_left(tick, self.scenario.params.time_limit))
+        return obs
 
     def potential(self, battle: BattleState) -> jnp.ndarray:
         """[] minus the mean distance from each living ally to its nearest living enemy, as a
@@ -229,11 +236,14 @@ class ClusterEnv:
         done = out != RUNNING
         ep_ret = state.episode_return + reward  # the task's return, without the shaping below
         if c.approach_shaping > 0:
-            # potential-based shaping (Ng, Harada & Russell 1999): F = phi(s') - phi(s), phi(end) = 0,
-            # so every episode's shaping sums to -phi(start) and the best policy does not change;
-            # it only tells the learner early that closing in on the enemy is how damage happens
+            # potential-based shaping (Ng, Harada & Russell 1999): F = g phi(s') - phi(s), phi(end) = 0,
+            # so every episode's shaping sums to -phi(start) in the return discounted by g and the best
+            # policy does not change; it only tells the learner early that closing in on the enemy is
+            # how damage happens. g = 1 (EnvConfig.shaping_gamma None) is today's undiscounted term.
             phi0 = self.potential(state.battle)
             phi1 = jnp.where(done, 0.0, self.potential(battle))
+            if c.shaping_gamma is not None:
+                phi1 = c.shaping_gamma * phi1
             reward = reward + c.approach_shaping * (phi1 - phi0)
         ep_len = state.episode_length + 1
         new = EnvState(battle=battle, groups=groups, episode_return=ep_ret, episode_length=ep_len)
@@ -264,13 +274,16 @@ class ClusterEnv:
 # ---------------------------------------------------------------------- brax adapter
 def obs_dict(obs: Observation) -> dict[str, jnp.ndarray]:
     """An `Observation` as the dict of float arrays brax expects."""
-    return {
+    d = {
         "local": obs.local,
         "world": obs.world,
         "mask": obs.mask.astype(jnp.float32),
         "centers": obs.centers,
         "units": obs.units,
     }
+    if obs.time_left is not None:
+        d["time_left"] = obs.time_left
+    return d
 
 
 def make_brax_env(config: EnvConfig):
@@ -317,11 +330,14 @@ def make_brax_env(config: EnvConfig):
         def observation_size(self):
             r, g, c = self.env.config.image_resolution, self.env.n_groups, self.env.n_world_channels
             u = self.env.scenario.n_allies + self.env.scenario.n_enemies
-            return {"local": (g, r, r, 1), "world": (r, r, c), "mask": (g,), "centers": (g, 2), "units": (u, 4)}
+            size = {"local": (g, r, r, 1), "world": (r, r, c), "mask": (g,), "centers": (g, 2), "units": (u, 4)}
+            if self.env.config.time_in_obs:
+                size["time_left"] = ()
+            return size
 
         @property
         def action_size(self) -> int:
-            return self.env.n_groups * 2
+            return math.prod(self.env.action_shape)
 
         @property
         def backend(self) -> str:

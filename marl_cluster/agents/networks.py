@@ -2,10 +2,16 @@
 
 Per group: local image (that group's members) ++ global image -> a conv encoder shared by all
 groups -> dense layers -> a bidirectional LSTM across the G groups (the groups' "communication")
--> dense layers -> Dense(4) + tanh per group. We read the 4 outputs as the location and scale of a
-2-D tanh-Gaussian move (brax's `NormalTanhDistribution`): the move is tanh(N(loc, softplus(scale)
-+ min_std)), a point in [-1, 1]^2. The critic is centralised: a masked mean of the Bi-LSTM
-outputs plus an MLP over every unit's position and health.
+-> dense layers -> Dense(2 D) + tanh per group, D the environment's action size per group
+(`ClusterEnv.action_shape[-1]`, 2 for a move). We read the 2 D outputs as the location and scale of
+a D-dimensional tanh-Gaussian (brax's `NormalTanhDistribution`): the action is tanh(N(loc,
+softplus(scale) + min_std)), a point in [-1, 1]^D. The critic is centralised: a masked mean of the
+Bi-LSTM outputs plus an MLP over every unit's position and health.
+
+`head` (`TrainConfig.head`): "tanh" is the above; "linear" drops the tanh on loc, so the mode
+tanh(loc) can reach any point of (-1, 1)^D, and bounds the scale softly by 3 tanh(scale / 3)
+(pre-tanh std in (0.05, 3.05)). With `Observation.time_left` present (EnvConfig.time_in_obs) the
+time left joins every group's features next to its centre, and the critic's input.
 
 Masking: the Bi-LSTM skips dead or empty groups (their step leaves the carry unchanged), and
 pooled and output values ignore them, so a dead group's input changes nothing else.
@@ -27,7 +33,11 @@ import jax.numpy as jnp
 from marl_cluster.config import PRESETS, NetConfig
 from marl_cluster.control.observe import Observation
 
-__all__ = ["PRESETS", "NetConfig", "PatchConv", "ActorCritic", "action_distribution"]
+__all__ = ["PRESETS", "NetConfig", "PatchConv", "ActorCritic", "action_distribution", "LINEAR_SCALE_BOUND"]
+
+# the "linear" head's soft bound on the scale pre-activation s: 3 tanh(s / 3), so brax's pre-tanh
+# std softplus(s) + 0.001 stays within (0.05, 3.05)
+LINEAR_SCALE_BOUND = 3.0
 
 
 class _Norm(nn.Module):
@@ -86,9 +96,11 @@ class _MaskedLSTM(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """obs (one battle) -> (logits [G, 4] for a NormalTanhDistribution, value [])."""
+    """obs (one battle) -> (logits [G, 2 action_dim] for a NormalTanhDistribution, value [])."""
 
     cfg: NetConfig
+    action_dim: int = 2  # the environment's action size per group
+    head: str = "tanh"  # TrainConfig.head: "tanh" or "linear"
 
     @nn.compact
     def __call__(self, obs: Observation, train: bool = False):
@@ -108,6 +120,8 @@ class ActorCritic(nn.Module):
                 x = nn.avg_pool(x, (2, 2), strides=(2, 2))
         x = x.reshape(g, -1)
         x = jnp.concatenate([x, obs.centers], axis=-1)  # where the group is, for its move
+        if obs.time_left is not None:  # EnvConfig.time_in_obs: how long the episode has left
+            x = jnp.concatenate([x, jnp.broadcast_to(obs.time_left, (g, 1)).astype(x.dtype)], axis=-1)
         for width, norm in zip(c.pre, c.pre_norm):
             x = nn.Dense(width)(x)
             if norm:
@@ -123,21 +137,32 @@ class ActorCritic(nn.Module):
             if norm:
                 y = _Norm(c.norm)(y, train)
             y = nn.relu(y)
-        logits = jnp.tanh(nn.Dense(4, kernel_init=nn.initializers.orthogonal(0.01))(y))
+        out = nn.Dense(2 * self.action_dim, kernel_init=nn.initializers.orthogonal(0.01))(y)
+        if self.head == "tanh":
+            logits = jnp.tanh(out)
+        elif self.head == "linear":
+            loc, scale = jnp.split(out, 2, axis=-1)
+            b = LINEAR_SCALE_BOUND
+            logits = jnp.concatenate([loc, b * jnp.tanh(scale / b)], axis=-1)
+        else:
+            raise ValueError(f"ActorCritic.head must be 'tanh' or 'linear', got {self.head!r}")
         logits = jnp.where(mask[:, None], logits, 0.0)
 
         # centralised critic: masked mean of the groups' Bi-LSTM outputs + every unit's state
         n = jnp.maximum(mask.sum(), 1)
         pooled = jnp.where(mask[:, None], h, 0.0).sum(0) / n
         v = jnp.concatenate([pooled, obs.units.reshape(-1)])
+        if obs.time_left is not None:
+            v = jnp.concatenate([v, jnp.reshape(obs.time_left, (1,)).astype(v.dtype)])
         for width in c.critic:
             v = nn.relu(nn.Dense(width)(v))
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(v)[0]
         return logits, value
 
 
-def action_distribution():
-    """The per-group move distribution over the network's 4 outputs (brax's tanh-Gaussian)."""
+def action_distribution(action_dim: int = 2):
+    """The per-group action distribution over the network's 2 `action_dim` outputs (brax's
+    tanh-Gaussian)."""
     from marl_cluster.brax_import import import_brax
 
-    return import_brax("brax.training.distribution").NormalTanhDistribution(event_size=2)
+    return import_brax("brax.training.distribution").NormalTanhDistribution(event_size=action_dim)

@@ -65,7 +65,7 @@ class Transition:
     """One decision in every battle (leading [B]; the rollout stacks them to [T, B])."""
 
     source: object  # what the `Buffer` keeps of the observation
-    raw_action: jnp.ndarray  # [B, G, 2] pre-tanh sample
+    raw_action: jnp.ndarray  # [B, G, D] pre-tanh sample (D = ClusterEnv.action_shape[-1])
     log_prob: jnp.ndarray  # [B, G]
     value: jnp.ndarray  # [B]
     reward: jnp.ndarray  # [B]
@@ -88,7 +88,7 @@ class Batch:
     (N = B * T / n_minibatches samples; G groups per battle)."""
 
     source: object  # what the `Buffer` kept of each observation
-    raw_action: jnp.ndarray  # [..., G, 2] the pre-tanh sample the rollout acted on
+    raw_action: jnp.ndarray  # [..., G, D] the pre-tanh sample the rollout acted on
     log_prob: jnp.ndarray  # [..., G] its log-probability under the rollout's policy
     value: jnp.ndarray  # [...] the rollout's value estimate
     advantage: jnp.ndarray  # [...] GAE (normalised per minibatch in `optimiser_step`)
@@ -169,6 +169,7 @@ class UnitSource:
     health: jnp.ndarray  # [U]
     shield: jnp.ndarray  # [U]
     groups: Groups
+    tick: jnp.ndarray | None = None  # [] the battle's tick, kept only with EnvConfig.time_in_obs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,10 +200,12 @@ class UnitBuffer:
 
     def store(self, state: EnvState) -> UnitSource:
         b = state.battle
-        return UnitSource(pos=b.pos, health=b.health, shield=b.shield, groups=state.groups)
+        tick = b.tick if self.env.config.time_in_obs else None
+        return UnitSource(pos=b.pos, health=b.health, shield=b.shield, groups=state.groups, tick=tick)
 
     def load(self, stored: UnitSource) -> Observation:
-        return self.env.observe_arrays(stored.pos, stored.health, stored.shield, stored.groups, self.params)
+        return self.env.observe_arrays(stored.pos, stored.health, stored.shield, stored.groups, self.params,
+                                       stored.tick)
 
 
 BUFFERS = {"images": ImageBuffer, "units": UnitBuffer}
@@ -218,7 +221,7 @@ class Parts:
     env: ClusterEnv
     env_params: EnvParams
     net: networks.ActorCritic
-    dist: object  # brax's NormalTanhDistribution over the network's 4 outputs per group
+    dist: object  # brax's NormalTanhDistribution over the network's 2 D outputs per group (D: action size)
     tx: optax.GradientTransformation
     buffer: Buffer
     batch_norm: bool
@@ -234,7 +237,7 @@ class Parts:
 
 
 def forward(parts: Parts, variables: dict, obs: Observation, train: bool):
-    """The network over a batch of observations [N]: (logits [N, G, 4], values [N], batch_stats)."""
+    """The network over a batch of observations [N]: (logits [N, G, 2 D], values [N], batch_stats)."""
 
     def one(o):
         if parts.batch_norm and train:
@@ -277,7 +280,7 @@ def rollout(parts: Parts, state: TrainState) -> Rollout:
         key, k_act, k_env = jax.random.split(carry.key, 3)
         source = jax.vmap(buffer.store)(carry.env_state)
         logits, value, _ = forward(parts, variables, jax.vmap(buffer.load)(source), train=False)
-        raw = parts.dist.sample_no_postprocessing(logits, k_act)  # [B, G, 2]
+        raw = parts.dist.sample_no_postprocessing(logits, k_act)  # [B, G, D]
         log_prob = parts.dist.log_prob(logits, raw)  # [B, G]
         _, env_state, reward, done, info = jax.vmap(parts.env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k_env, parts.n_battles), carry.env_state, parts.dist.postprocess(raw), parts.env_params
@@ -393,7 +396,7 @@ def update(parts: Parts, state: TrainState) -> tuple[TrainState, UpdateMetrics]:
 
 
 def policy(parts: Parts, variables: dict, obs: Observation, key: jax.Array, deterministic: bool = False):
-    """Moves [B, G, 2] for observations [B]: the distribution's mode, or a sample."""
+    """Actions [B, G, D] for observations [B]: the distribution's mode, or a sample."""
     logits, _, _ = forward(parts, variables, obs, train=False)
     return parts.dist.mode(logits) if deterministic else parts.dist.sample(logits, key)
 
@@ -411,22 +414,36 @@ class Trainer:
     parts: Parts
     init: callable  # key -> TrainState
     update: callable  # TrainState -> (TrainState, UpdateMetrics)
-    policy: callable  # (variables, obs [B], key, deterministic) -> actions [B, G, 2]
+    policy: callable  # (variables, obs [B], key, deterministic) -> actions [B, G, D]
+
+
+def learning_rate(config: TrainConfig):
+    """The learning rate as optax takes it: a float (constant) or a schedule of the optimiser-step
+    count (`TrainConfig.lr_schedule`; an update takes n_epochs * n_minibatches optimiser steps)."""
+    if not config.anneal_lr or config.lr_schedule == "constant":
+        return config.lr
+    steps_per_update = config.n_epochs * config.n_minibatches
+    if config.lr_schedule == "anneal_total":  # to 0 over this run's updates (today's)
+        return optax.linear_schedule(config.lr, 0.0, config.n_updates * steps_per_update)
+    if config.lr_schedule == "anneal_fixed":  # to 0 over lr_anneal_steps decisions, whatever the budget
+        n_updates = config.lr_anneal_steps // config.steps_per_update
+        return optax.linear_schedule(config.lr, 0.0, n_updates * steps_per_update)
+    raise ValueError(f"TrainConfig.lr_schedule {config.lr_schedule!r} is not known")
 
 
 def make_parts(config: TrainConfig) -> Parts:
     """The network, optimiser, buffer and environment of `config`."""
-    env = ClusterEnv(config.resolved_env)  # the preset's image resolution unless env sets one
+    env = ClusterEnv(config.resolved_env)  # the preset's image resolution (and shaping gamma) resolved
     env_params = env.default_params()
     net_cfg = config.net
-    n_steps_total = config.n_updates * config.n_epochs * config.n_minibatches
-    schedule = optax.linear_schedule(config.lr, 0.0, n_steps_total) if config.anneal_lr else config.lr
+    schedule = learning_rate(config)
+    action_dim = env.action_shape[-1]
     return Parts(
         config=config,
         env=env,
         env_params=env_params,
-        net=networks.ActorCritic(net_cfg),
-        dist=networks.action_distribution(),
+        net=networks.ActorCritic(net_cfg, action_dim=action_dim, head=config.head),
+        dist=networks.action_distribution(action_dim),
         tx=optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(schedule, eps=1e-5)),
         buffer=BUFFERS[config.buffer](env, env_params),
         batch_norm=net_cfg.norm == "batch",

@@ -24,6 +24,9 @@ class Observation:
     mask: jnp.ndarray  # [G] bool, the group is alive (has members) and acts
     centers: jnp.ndarray  # [G, 2] group centres as fractions of the map size
     units: jnp.ndarray  # [U, 4] every unit's (x, y) as map fractions, health fraction, alive
+    # [] float32 fraction of the episode's time limit still left (1 at the start, 0 at the limit),
+    # only with EnvConfig.time_in_obs; None otherwise, so the pytree and the network are today's
+    time_left: jnp.ndarray | None = None
 
 
 def hat_weights(coord: jnp.ndarray, extent, resolution: int) -> jnp.ndarray:
@@ -52,6 +55,11 @@ def terrain_image(rects: np.ndarray, size, resolution: int, supersample: int = 4
     for x0, y0, x1, y1 in np.asarray(rects).reshape(-1, 4):
         cover |= (gx >= x0) & (gx <= x1) & (gy >= y0) & (gy <= y1)
     return cover.reshape(resolution, supersample, resolution, supersample).mean((1, 3)).astype(np.float32)
+
+
+def time_left(tick: jnp.ndarray, time_limit: int) -> jnp.ndarray:
+    """[] float32 fraction of `time_limit` ticks left after `tick` ticks, clipped to [0, 1]."""
+    return jnp.clip(1.0 - jnp.asarray(tick, jnp.float32) / time_limit, 0.0, 1.0)
 
 
 def health_fraction(health, shield, max_health, max_shield) -> jnp.ndarray:
