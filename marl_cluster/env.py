@@ -62,6 +62,17 @@ def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwa
     return cfg
 
 
+def shaping_term(phi0, phi1, done, gamma: float | None = None):
+    """The potential-based shaping of one decision from s (potential phi0) to s' (phi1):
+    gamma * phi(s') - phi(s), with phi(s') = 0 when the decision ended the episode; gamma None is
+    today's undiscounted phi(s') - phi(s) (EnvConfig.shaping_gamma). Over an episode s0 .. sT the
+    terms discounted by gamma sum to -phi(s0)."""
+    phi1 = jnp.where(done, 0.0, phi1)
+    if gamma is not None:
+        phi1 = gamma * phi1
+    return phi1 - phi0
+
+
 @struct.dataclass
 class EnvParams:
     """Traced parameters: the scenario and what is derived from it once."""
@@ -240,11 +251,8 @@ class ClusterEnv:
             # so every episode's shaping sums to -phi(start) in the return discounted by g and the best
             # policy does not change; it only tells the learner early that closing in on the enemy is
             # how damage happens. g = 1 (EnvConfig.shaping_gamma None) is today's undiscounted term.
-            phi0 = self.potential(state.battle)
-            phi1 = jnp.where(done, 0.0, self.potential(battle))
-            if c.shaping_gamma is not None:
-                phi1 = c.shaping_gamma * phi1
-            reward = reward + c.approach_shaping * (phi1 - phi0)
+            shaping = shaping_term(self.potential(state.battle), self.potential(battle), done, c.shaping_gamma)
+            reward = reward + c.approach_shaping * shaping
         ep_len = state.episode_length + 1
         new = EnvState(battle=battle, groups=groups, episode_return=ep_ret, episode_length=ep_len)
         info = EnvInfo(

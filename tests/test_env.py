@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -81,15 +83,15 @@ def test_reward_is_normalised_damage_plus_bonus(env, episode):
         np.testing.assert_allclose(rewards[t], expect, rtol=1e-5, atol=1e-6)
 
 
-def test_approach_shaping_is_potential_based(env, episode):
+@pytest.mark.parametrize("gamma", [None, 0.97])
+def test_approach_shaping_is_potential_based(env, episode, gamma):
     """Same battles, same actions, shaping on: per decision the rewards differ by
-    c * (phi(s') - phi(s)) with phi = 0 at the end, so over a whole episode by -c * phi(start)."""
-    import dataclasses
-
+    c * (g phi(s') - phi(s)) with phi = 0 at the end, so over a whole episode, discounted by g, by
+    -c * phi(start). g = 1 is the default (EnvConfig.shaping_gamma None)."""
     e0, params = env
     (_, first_state), rewards, dones, _, _ = episode
     c = 2.0
-    e = ClusterEnv(dataclasses.replace(CFG, approach_shaping=c))
+    e = ClusterEnv(dataclasses.replace(CFG, approach_shaping=c, shaping_gamma=gamma))
     step = jax.jit(jax.vmap(e.step, in_axes=(0, 0, 0, None)))
     state = first_state
     actions = jnp.tile(jnp.array([[1.0, 0.0]]), (4, e.n_groups, 1))
@@ -103,8 +105,57 @@ def test_approach_shaping_is_potential_based(env, episode):
     for b in range(4):
         t_end = int(np.argmax(dones[:, b]))
         assert dones[t_end, b]
-        extra = shaped[: t_end + 1, b].sum() - rewards[: t_end + 1, b].sum()
+        disc = (1.0 if gamma is None else gamma) ** np.arange(t_end + 1)
+        extra = (disc * (shaped[: t_end + 1, b] - rewards[: t_end + 1, b])).sum()
         np.testing.assert_allclose(extra, -c * phi0[b], rtol=1e-4, atol=1e-4)
+
+
+def test_discounted_shaping_sums_to_minus_the_first_potential_by_hand():
+    """Three decisions s0 -> s1 -> s2 -> s3 (the end) with potentials -0.5, -0.3, -0.2 (and phi(s3),
+    whatever the state shows, taken as 0): the terms are g(-0.3) + 0.5, g(-0.2) + 0.3, 0 + 0.2, and
+    discounted by g they sum to 0.5 = -phi(s0). Undiscounted terms (today's) sum to 0.5 only
+    without the discount."""
+    from marl_cluster.env import shaping_term
+
+    phi = jnp.array([-0.5, -0.3, -0.2, -0.7])  # the last is the end state's, which counts as 0
+    done = jnp.array([False, False, True])
+    g = 0.9
+    terms = np.asarray(shaping_term(phi[:3], phi[1:], done, g))
+    np.testing.assert_allclose(terms, [g * -0.3 + 0.5, g * -0.2 + 0.3, 0.2], rtol=1e-6)
+    np.testing.assert_allclose((g ** np.arange(3) * terms).sum(), 0.5, rtol=1e-6)
+    plain = np.asarray(shaping_term(phi[:3], phi[1:], done, None))
+    np.testing.assert_allclose(plain, [0.2, 0.1, 0.2], rtol=1e-6)
+    np.testing.assert_allclose(plain.sum(), 0.5, rtol=1e-6)
+    assert abs((g ** np.arange(3) * plain).sum() - 0.5) > 1e-3  # not invariant under the discount
+
+
+def test_time_left_is_observed_only_when_asked():
+    """EnvConfig.time_in_obs: the observation carries 1 - tick / time_limit (1 at reset, one
+    decision's share less each step, a fresh 1 after the auto-reset), and brax sees it; off, the
+    field is None and brax's observation is today's."""
+    from marl_cluster.env import make_brax_env, obs_dict
+
+    cfg = EnvConfig(sim=SimConfig(map="skirmish", n_battles=2), k=2, resolution=8, time_in_obs=True)
+    e = ClusterEnv(cfg)
+    p = e.default_params()
+    limit = e.scenario.params.time_limit
+    hold = jnp.zeros(e.action_shape)
+    obs, s = e.reset(jax.random.PRNGKey(0), p)
+    assert obs.time_left.shape == () and float(obs.time_left) == 1.0
+    step = jax.jit(e.step)
+    for t in range(1, 4):
+        obs, s, _, done, _ = step(jax.random.PRNGKey(t), s, hold, p)
+        assert not bool(done)
+        np.testing.assert_allclose(float(obs.time_left), 1.0 - t * cfg.sim.frame_skip / limit, rtol=1e-6)
+    # the auto-reset starts the clock again
+    late = s.replace(battle=s.battle.replace(tick=jnp.int32(limit - 1)))
+    obs, s, _, done, info = step(jax.random.PRNGKey(9), late, hold, p)
+    assert bool(done) and float(obs.time_left) == 1.0
+    assert "time_left" in obs_dict(obs) and make_brax_env(cfg).observation_size["time_left"] == ()
+    off = ClusterEnv(dataclasses.replace(cfg, time_in_obs=False))
+    obs_off, _ = off.reset(jax.random.PRNGKey(0), off.default_params())
+    assert obs_off.time_left is None and "time_left" not in obs_dict(obs_off)
+    assert "time_left" not in make_brax_env(off.config).observation_size
 
 
 def test_group_identity_is_kept_between_decisions(env):
