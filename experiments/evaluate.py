@@ -2,9 +2,12 @@
 
     python -m experiments.evaluate hill --policy blob --episodes 1000 --json
     python -m experiments.evaluate hill --policy groups --k 3 --stance attack_move   # through the env
+    python -m experiments.evaluate flat --policy all_centroid --episodes 1000 --json
 
-`--policy groups` plays a hand-written group-level policy (`control.group_scripted`) through the
-decision-level environment, i.e. with exactly the interface a learner has.
+`--policy groups` plays the map's hand-written group-level policy (`control.group_scripted`)
+through the decision-level environment, i.e. with exactly the interface a learner has; `stay`
+(k = 1, action 0), `k1_centroid` (k = 1 at the living enemies' centroid) and `all_centroid`
+(k = 4, every group at it) are the trivial group-level policies a map must not be won by.
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ from marl_cluster import cli, evaluation, runs
 from marl_cluster.config import STANCE_NAMES, EnvConfig
 from marl_cluster.sim.maps import MAPS
 from marl_cluster.sim.scripted import POLICIES, REFERENCE
+
+ALL_POLICIES = POLICIES + evaluation.GROUP_POLICY_NAMES
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,8 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--with-scripted", action="store_true",
                     help="for a run directory: also evaluate blob and reference on its map, for comparison")
     ap.add_argument("--policy", default="blob",
-                    help=f"scripted army ({', '.join(POLICIES)}), or 'groups': a group-level policy through the env")
-    ap.add_argument("--k", type=int, default=3, help="groups, for --policy groups")
+                    help=f"scripted army ({', '.join(POLICIES)}), or a group-level policy through the env: "
+                         f"{', '.join(evaluation.GROUP_POLICY_NAMES)}")
+    ap.add_argument("--k", type=int, default=None,
+                    help=f"groups, for --policy groups (default {EnvConfig.k}); the trivial ones have their own")
     ap.add_argument("--stance", default=EnvConfig.stance,
                     help=f"how group members follow, for --policy groups ({' | '.join(STANCE_NAMES)}; "
                          "default the environment's)")
@@ -51,16 +58,18 @@ def main(argv: list[str] | None = None) -> int:
         return evaluate_run_dir(ap, args)
     if args.map not in MAPS:
         ap.error(f"map {args.map!r} is unknown and not a run directory; known maps: {', '.join(sorted(MAPS))}")
-    if args.policy not in POLICIES + ("groups",):
-        ap.error(f"--policy {args.policy!r} is unknown; allowed: {', '.join(POLICIES + ('groups',))}")
-    if args.policy == "groups":
+    if args.policy not in ALL_POLICIES:
+        ap.error(f"--policy {args.policy!r} is unknown; allowed: {', '.join(ALL_POLICIES)}")
+    if args.policy in evaluation.GROUP_POLICY_NAMES:
         try:
-            out = evaluation.evaluate_groups(args.map, args.episodes, args.k, args.stance, args.seed)
+            out = evaluation.evaluate_groups(args.map, args.episodes, args.k, args.stance, args.seed,
+                                             policy=args.policy)
         except ValueError as e:
             ap.error(str(e))
         print(json.dumps(out) if args.json else
-              f"{args.map} groups k={args.k} {args.stance}: win {out['win_rate']:.3f} loss {out['loss_rate']:.3f} "
-              f"time-out {out['timeout_rate']:.3f} allies alive {out['mean_allies_alive']:.1f} ({out['wall_s']:.1f}s)")
+              f"{args.map} {args.policy} k={out['k']} {args.stance}: win {out['win_rate']:.3f} "
+              f"loss {out['loss_rate']:.3f} time-out {out['timeout_rate']:.3f} "
+              f"allies alive {out['mean_allies_alive']:.1f} ({out['wall_s']:.1f}s)")
         return 0
     if args.frame_skip < 1:
         ap.error(f"--frame-skip must be >= 1, got {args.frame_skip}")

@@ -226,22 +226,48 @@ def group_policy_env(map_name: str, k: int, stance: str):
     return ClusterEnv(EnvConfig(sim=SimConfig(map=map_name, n_battles=1), k=k, stance=stance, resolution=8))
 
 
-def evaluate_groups(map_name: str, episodes: int, k: int, stance: str, seed: int = 0, chunk: int = 500) -> dict:
-    """Play `control.group_scripted`'s policy for `map_name` through `ClusterEnv` (`k` K-means
-    groups, members following with `stance`); the summary dict. A ValueError for a map without
-    such a policy or a bad k or stance."""
-    from marl_cluster.control.group_scripted import GROUP_POLICIES
+GROUP_POLICY_NAMES = ("groups", "stay", "k1_centroid", "all_centroid")
+"""`evaluate_groups`'s policies: the map's reference group policy (`control.group_scripted.
+GROUP_POLICIES`) and the trivial ones (`TRIVIAL_GROUP_POLICIES`)."""
 
-    if map_name not in GROUP_POLICIES:
-        raise ValueError(f"map {map_name!r} has no group-level policy; maps with one: {sorted(GROUP_POLICIES)}")
+
+def resolve_group_policy(map_name: str, policy: str, k: int | None):
+    """(k, policy function) of the group-level policy `policy` (`GROUP_POLICY_NAMES`) on `map_name`:
+    'groups' is the map's own with `k` groups (default `EnvConfig.k`); a trivial one has its own k,
+    and a different `k` is refused. A ValueError naming what is allowed."""
+    from marl_cluster.config import EnvConfig
+    from marl_cluster.control.group_scripted import GROUP_POLICIES, TRIVIAL_GROUP_POLICIES
+
+    if policy == "groups":
+        if map_name not in GROUP_POLICIES:
+            raise ValueError(f"map {map_name!r} has no group-level policy; maps with one: {sorted(GROUP_POLICIES)}")
+        return (EnvConfig.k if k is None else k), GROUP_POLICIES[map_name]
+    if policy not in TRIVIAL_GROUP_POLICIES:
+        raise ValueError(f"group policy {policy!r} is unknown; allowed: {', '.join(GROUP_POLICY_NAMES)}")
+    own_k, fn = TRIVIAL_GROUP_POLICIES[policy]
+    if k is not None and k != own_k:
+        raise ValueError(f"--policy {policy} plays with k = {own_k}; got k = {k}")
+    return own_k, fn
+
+
+def evaluate_groups(map_name: str, episodes: int, k: int | None, stance: str, seed: int = 0, chunk: int = 500,
+                    policy: str = "groups") -> dict:
+    """Play a group-level scripted policy (`resolve_group_policy`: the map's own, 'groups', or a
+    trivial one) through `ClusterEnv` (K-means groups, members following with `stance`); the
+    summary dict. A ValueError for an unknown policy, a map without its own, or a bad k or stance."""
+    from marl_cluster.sim.maps import MAPS
+
+    if map_name not in MAPS:
+        raise ValueError(f"map {map_name!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
+    k, fn = resolve_group_policy(map_name, policy, k)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = group_policy_env(map_name, k, stance)
     n = min(chunk, episodes)
-    play = make_env_play(env, group_actor(env, GROUP_POLICIES[map_name]), n)
+    play = make_env_play(env, group_actor(env, fn), n)
     t0 = time.perf_counter()
     r = play_in_batches(lambda key: play(None, key), episodes, n, jax.random.PRNGKey(seed))
-    out = {"map": map_name, "policy": "groups", "k": k, "stance": stance, "seed": seed,
+    out = {"map": map_name, "policy": policy, "k": k, "stance": stance, "seed": seed,
            **summarize(r["outcome"], r["allies_alive"], r["return"])}
     out["wall_s"] = time.perf_counter() - t0
     return out

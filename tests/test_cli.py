@@ -42,10 +42,12 @@ def test_the_evaluation_names_a_missing_reference_before_compiling():
 
 @pytest.mark.parametrize("args, message", [
     (["nowhere"], "map 'nowhere' is unknown and not a run directory; known maps:"),
-    (["hill", "--policy", "rush"], "--policy 'rush' is unknown; allowed: blob, reference, hold, groups"),
+    (["hill", "--policy", "rush"],
+     "--policy 'rush' is unknown; allowed: blob, reference, hold, groups, stay, k1_centroid, all_centroid"),
     (["hill", "--episodes", "0"], "--episodes must be >= 1, got 0"),
     (["hill", "--frame-skip", "0"], "--frame-skip must be >= 1"),
-    (["flat", "--policy", "groups"], "map 'flat' has no group-level policy; maps with one: ['hill']"),
+    (["skirmish", "--policy", "groups"], "map 'skirmish' has no group-level policy; maps with one: ["),
+    (["flat", "--policy", "stay", "--k", "4"], "--policy stay plays with k = 1; got k = 4"),
     (["hill", "--policy", "groups", "--k", "99"], "k must be an integer in [1, 45], got 99"),
     (["hill", "--policy", "groups", "--stance", "hold"], "stance must be one of"),
 ])

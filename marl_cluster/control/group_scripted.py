@@ -1,5 +1,6 @@
-"""A hand-written *group-level* policy for hill: the reference strategy expressed through the
-environment's interface (k groups, each moved by a 2-D action to `centre + c * action`).
+"""Hand-written *group-level* policies: each map's reference strategy expressed through the
+environment's interface (k groups, each moved by a 2-D action to `centre + c * action`), and the
+trivial ones a map must not be won by (`TRIVIAL_GROUP_POLICIES`).
 
 It answers a question the unit-level scripted armies cannot: can the decision-level environment,
 as a learner sees it, express a winning strategy at all? The groups are ranked by the y of their
@@ -9,6 +10,8 @@ heads for the centroid of the living enemies. The actions point at each group's 
 saturate at +-1 beyond `action_scale` cells.
 
     python -m experiments.evaluate hill --policy groups --k 3 --stance attack_move
+    python -m experiments.evaluate flat --policy groups --k 4
+    python -m experiments.evaluate flat --policy all_centroid     # a trivial one
 
 `marl_cluster.evaluation.evaluate_groups` plays it through the env.
 """
@@ -48,4 +51,58 @@ def hill_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.
     return jnp.clip((goal - cen) / action_scale, -1.0, 1.0)
 
 
-GROUP_POLICIES = {"hill": hill_groups}
+FLAT_STAGE = (2.0, 2.0)  # flat's staging point: the lower-left corner, 2 cells in from each edge
+FLAT_STAGE_S = 12.0  # seconds flat's group policy spends walking there before it fights
+
+
+def flat_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
+    """[G, 2] actions for flat: step back into the lower-left corner, then beat the arc wing by wing.
+
+    The unit-level reference (`sim.scripted.flat_reference`) steps aside under `move`; through the
+    env the groups attack-move, so they stop at the first enemy in range. For the first
+    `FLAT_STAGE_S` seconds every group walks to `FLAT_STAGE`, behind and below its start: the arc's
+    lower wing, nearest, follows and meets the army first while the upper wing walks on towards the
+    empty spawn. Then every group heads for the centroid of the lower wing (the arc is spawned in
+    order of angle, so its first half) while more than two of it live, then for the centroid of
+    whatever is left. k >= 3 wins; with k = 1 it loses (the one group's target is at most
+    `action_scale` from its centre, which the members that stop to fight hold back).
+    """
+    na, ne = scenario.n_allies, scenario.n_enemies
+    cen = groups.centers
+    epos, ealive = battle.pos[na:], battle.alive[na:]
+
+    def centroid(mask):
+        return (epos * mask[:, None]).sum(0) / jnp.maximum(mask.sum(), 1)
+
+    wing = ealive & (jnp.arange(ne) < ne // 2)
+    fight = jnp.where(wing.sum() > 2, centroid(wing), centroid(ealive))
+    early = battle.tick * scenario.params.dt < FLAT_STAGE_S
+    goal = jnp.where(early, jnp.asarray(FLAT_STAGE, jnp.float32), fight)
+    return jnp.clip((goal[None, :] - cen) / action_scale, -1.0, 1.0)
+
+
+GROUP_POLICIES = {"flat": flat_groups, "hill": hill_groups}
+
+
+def stay_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
+    """[G, 2] zeros: every group's target is its own centre, so the army stands where it starts and
+    its members engage as the env's stance lets them (a trivial baseline, played with k = 1)."""
+    return jnp.zeros_like(groups.centers)
+
+
+def centroid_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
+    """[G, 2] actions walking every group at the centroid of the living enemies (a trivial
+    baseline: with k = 1 the army as one, with k = 4 every group on its own)."""
+    na = scenario.n_allies
+    epos, ealive = battle.pos[na:], battle.alive[na:]
+    target = (epos * ealive[:, None]).sum(0) / jnp.maximum(ealive.sum(), 1)
+    return jnp.clip((target[None, :] - groups.centers) / action_scale, -1.0, 1.0)
+
+
+# the trivial group-level policies every map must not be won by (issue 13 item 2):
+# name -> (k, policy), each played through the env like `GROUP_POLICIES`
+TRIVIAL_GROUP_POLICIES = {
+    "stay": (1, stay_groups),
+    "k1_centroid": (1, centroid_groups),
+    "all_centroid": (4, centroid_groups),
+}
