@@ -79,7 +79,7 @@ def test_value_loss_takes_the_larger_clipped_error():
     np.testing.assert_allclose(ppo.value_loss(v, old, tgt, 0.2), 0.5 * (3.24 + 0.25) / 2, rtol=1e-6)
 
 
-def fake_obs(key, g=4, r=16, u=12, mask=None):
+def fake_obs(key, g=4, r=16, u=12, mask=None, time_left=None):
     k1, k2, k3 = jax.random.split(key, 3)
     return Observation(
         local=jax.random.uniform(k1, (g, r, r, 1)),
@@ -87,6 +87,7 @@ def fake_obs(key, g=4, r=16, u=12, mask=None):
         mask=jnp.ones(g, bool) if mask is None else mask,
         centers=jax.random.uniform(k3, (g, 2)),
         units=jnp.ones((u, 4)),
+        time_left=None if time_left is None else jnp.float32(time_left),
     )
 
 
@@ -165,6 +166,127 @@ def test_patch_conv_equals_a_valid_strided_conv():
         patch.init(jax.random.PRNGKey(1), x[:, :15, :15])
 
 
+# ------------------------------------------------------------------------------- learner options (issue 13)
+
+# the smoke net's dense layers for `fake_obs` (G = 4, U = 12) as the code before the learner options
+# made them, so a checkpoint written then still loads: Dense_0 before the Bi-LSTM, Dense_1 after
+# it, Dense_2 the head, Dense_3..4 the critic; with the conv and the two LSTMs, 36 leaves
+SMOKE_DENSE_BEFORE = {
+    "Dense_0": ((130, 32), (32,)), "Dense_1": ((32, 16), (16,)), "Dense_2": ((16, 4), (4,)),
+    "Dense_3": ((80, 32), (32,)), "Dense_4": ((32, 1), (1,)),
+}
+
+
+def _shapes(params) -> dict:
+    return {jax.tree_util.keystr(p): tuple(a.shape) for p, a in jax.tree_util.tree_leaves_with_path(params)}
+
+
+def test_time_left_reaches_actor_and_critic_and_off_keeps_the_tree():
+    """Without time_left the smoke net's tree is the old one; with it, the same tree with one more
+    input row in the pre-LSTM dense and in the critic's first dense, and it moves every output."""
+    net, variables = net_and_variables("smoke")
+    off = _shapes(variables["params"])
+    assert len(off) == 36
+    for name, (kernel, bias) in SMOKE_DENSE_BEFORE.items():
+        assert (off[f"['{name}']['kernel']"], off[f"['{name}']['bias']"]) == (kernel, bias), name
+    obs = fake_obs(jax.random.PRNGKey(0), time_left=1.0)
+    params = jax.jit(net.init)(jax.random.PRNGKey(1), obs)["params"]
+    on = _shapes(params)
+    assert on.keys() == off.keys()
+    grown = {k: on[k] for k in on if on[k] != off[k]}
+    assert grown == {"['Dense_0']['kernel']": (131, 32), "['Dense_3']['kernel']": (81, 32)}, grown
+    # a head weight large enough that the time's effect on the logits shows
+    params["Dense_2"] = {**params["Dense_2"], "kernel": params["Dense_2"]["kernel"] * 100.0}
+    l1, v1 = net.apply({"params": params}, obs)
+    l0, v0 = net.apply({"params": params}, obs.replace(time_left=jnp.float32(0.0)))
+    assert float(jnp.abs(l1 - l0).min()) > 0 and float(jnp.abs(v1 - v0)) > 0
+
+
+def _head_params(net, obs, bias_loc, bias_scale):
+    """`net`'s parameters with the head's kernel zeroed and its bias set, so loc and the scale
+    pre-activation are the given constants in every group."""
+    params = jax.jit(net.init)(jax.random.PRNGKey(1), obs)["params"]
+    d = net.action_dim
+    head = [k for k, v in params.items() if "bias" in v and v["bias"].shape == (2 * d,)]
+    assert len(head) == 1, head
+    params[head[0]] = {"kernel": jnp.zeros_like(params[head[0]]["kernel"]),
+                       "bias": jnp.concatenate([jnp.full(d, bias_loc), jnp.full(d, bias_scale)])}
+    return params
+
+
+@pytest.mark.parametrize("action_dim", [2, 3])
+def test_a_linear_head_reaches_every_target_and_tanh_does_not(action_dim):
+    """TrainConfig.head: 'tanh' bounds the mode by tanh(1) and the pre-tanh std within [0.31, 1.31]
+    however large the head's outputs; 'linear' lets a large loc drive the mode past 0.99 and keeps
+    the std within (0.05, 3.05). The head's size follows the action size (D outputs of loc and scale)."""
+    cfg = networks.PRESETS["smoke"]
+    obs = fake_obs(jax.random.PRNGKey(0), r=cfg.resolution)
+    dist = networks.action_distribution(action_dim)
+    tanh_net = networks.ActorCritic(cfg, action_dim=action_dim, head="tanh")
+    lin_net = networks.ActorCritic(cfg, action_dim=action_dim, head="linear")
+    for loc, scale in ((50.0, 50.0), (-50.0, -50.0)):
+        lg, _ = tanh_net.apply({"params": _head_params(tanh_net, obs, loc, scale)}, obs)
+        assert lg.shape == (4, 2 * action_dim)
+        mode = np.asarray(dist.mode(lg))
+        assert mode.shape == (4, action_dim) and np.abs(mode).max() <= np.tanh(1.0) + 1e-6
+        std = np.asarray(dist.create_dist(lg).scale)
+        assert 0.31 <= std.min() and std.max() <= 1.32
+        lg, _ = lin_net.apply({"params": _head_params(lin_net, obs, loc, scale)}, obs)
+        mode = np.asarray(dist.mode(lg))
+        np.testing.assert_array_less(0.99, np.sign(loc) * mode)
+        std = np.asarray(dist.create_dist(lg).scale)
+        assert 0.049 <= std.min() and std.max() <= 3.06
+    lg, _ = lin_net.apply({"params": _head_params(lin_net, obs, 3.0, -50.0)}, obs)
+    np.testing.assert_allclose(np.asarray(dist.mode(lg)), np.tanh(3.0), rtol=1e-5)  # loc itself
+    np.testing.assert_allclose(np.asarray(dist.create_dist(lg).scale), jax.nn.softplus(-3.0) + 0.001, rtol=1e-4)
+
+
+def test_the_trainers_head_follows_the_envs_action_size(monkeypatch):
+    """make_parts sizes the network's head and brax's distribution from ClusterEnv.action_shape."""
+    from marl_cluster.env import ClusterEnv
+
+    assert train.make_parts(tiny_config()).dist.param_size == 4
+    monkeypatch.setattr(ClusterEnv, "action_shape", property(lambda self: (self.n_groups, 3)))
+    parts = train.make_parts(tiny_config(head="linear"))
+    assert parts.net.action_dim == 3 and parts.net.head == "linear" and parts.dist.param_size == 6
+
+
+def _lr_at(config, updates):
+    """The learning rate the optimiser uses at the start of each given update."""
+    lr = train.learning_rate(config)
+    per = config.n_epochs * config.n_minibatches
+    return np.array([float(lr(u * per)) if callable(lr) else float(lr) for u in updates])
+
+
+def test_lr_schedules_that_do_not_depend_on_the_budget():
+    """Two configs that differ only in total_steps have the same learning rate at every update
+    under 'constant' and 'anneal_fixed', and under 'anneal_total' (today's) they do not."""
+    per_update = N_BATTLES * N_STEPS
+    short = dataclasses.replace(tiny_config(), total_steps=per_update * 10)
+    long = dataclasses.replace(tiny_config(), total_steps=per_update * 40)
+    updates = np.arange(0, 10)
+    import optax
+
+    per = short.n_epochs * short.n_minibatches  # today's: from lr to 0 at the run's end
+    today = optax.linear_schedule(short.lr, 0.0, short.n_updates * per)
+    np.testing.assert_array_equal(_lr_at(short, range(11)), [float(today(u * per)) for u in range(11)])
+    np.testing.assert_allclose(_lr_at(short, [0, 10]), [short.lr, 0.0], rtol=1e-6, atol=1e-12)
+    assert not np.allclose(_lr_at(short, updates[1:]), _lr_at(long, updates[1:]))
+    for schedule in ("constant", "anneal_fixed"):
+        a = dataclasses.replace(short, lr_schedule=schedule, lr_anneal_steps=per_update * 20)
+        b = dataclasses.replace(long, lr_schedule=schedule, lr_anneal_steps=per_update * 20)
+        np.testing.assert_array_equal(_lr_at(a, updates), _lr_at(b, updates))
+    fixed = dataclasses.replace(long, lr_schedule="anneal_fixed", lr_anneal_steps=per_update * 20)
+    np.testing.assert_allclose(_lr_at(fixed, [0, 10, 20, 30]), [fixed.lr, fixed.lr / 2, 0.0, 0.0], rtol=1e-6,
+                               atol=1e-12)
+    assert train.learning_rate(dataclasses.replace(short, anneal_lr=False)) == short.lr
+    # and the optimiser is driven by it: Adam's first step on a unit gradient is the learning rate
+    parts = train.make_parts(dataclasses.replace(short, lr_schedule="constant", max_grad_norm=1e9))
+    w = {"w": jnp.zeros(3)}
+    step, _ = parts.tx.update({"w": jnp.ones(3)}, parts.tx.init(w), w)
+    np.testing.assert_allclose(np.asarray(step["w"]), -short.lr, rtol=1e-3)
+
+
 # ------------------------------------------------------------------------------- the trainer's stages
 
 N_BATTLES, N_STEPS, N_MB = 8, 4, 2
@@ -206,11 +328,22 @@ def test_minibatches_hold_every_battle_and_step_once_per_epoch(tiny):
     assert not np.array_equal(np.asarray(other.value), np.asarray(mbs.value))  # the key shuffles
 
 
-@pytest.mark.parametrize("buffer", ["images", "units"])
-def test_the_update_sees_the_rollouts_policy(buffer):
+# every learner option on at once (issue 13): time in the observation, discounted shaping, the
+# linear head, a budget-free learning rate
+OPTIONS_ON = {"head": "linear", "discount_shaping": True, "lr_schedule": "anneal_fixed",
+              "lr_anneal_steps": N_BATTLES * N_STEPS * 4}
+
+
+@pytest.mark.parametrize("buffer, options", [("images", False), ("units", False), ("units", True)])
+def test_the_update_sees_the_rollouts_policy(buffer, options):
     """Before the first optimiser step the loss's log-probabilities are the rollout's: what the
-    buffer hands back is what the rollout's policy acted on."""
-    tr = train.make_train(tiny_config(buffer))
+    buffer hands back is what the rollout's policy acted on (with the learner options on too:
+    the unit buffer keeps the tick that time_left needs)."""
+    cfg = tiny_config(buffer)
+    if options:
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, time_in_obs=True), **OPTIONS_ON)
+        assert cfg.resolved_env.shaping_gamma == cfg.gamma
+    tr = train.make_train(cfg)
     parts = tr.parts
 
     def new_and_old(key):
@@ -219,6 +352,7 @@ def test_the_update_sees_the_rollouts_policy(buffer):
         flat = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), batch)
         obs = jax.vmap(parts.buffer.load)(flat.source)
         logits, value, _ = train.forward(parts, {"params": state.params}, obs, train=False)
+        assert (obs.time_left is not None) == options
         return parts.dist.log_prob(logits, flat.raw_action), flat.log_prob, value, flat.value
 
     new, old, value, old_value = jax.jit(new_and_old)(jax.random.PRNGKey(1))
