@@ -225,6 +225,13 @@ def test_a_bad_config_dict_names_what_is_wrong(mutate, match):
         ("env.decomposition", "grid", "grid"),
         ("env.stance", "move", "move"),
         ("env.sim.enemy_targeting", "weakest", "weakest"),
+        ("env.time_in_obs", "true", True),
+        ("env.shaping_gamma", "0.99", 0.99),
+        ("env.shaping_gamma", "None", None),
+        ("head", "linear", "linear"),
+        ("lr_schedule", "anneal_fixed", "anneal_fixed"),
+        ("lr_anneal_steps", "1000000", 1000000),
+        ("discount_shaping", "true", True),
     ],
 )
 def test_override_parses_to_the_fields_type(path, text, want):
@@ -256,6 +263,12 @@ def test_override_sets_an_optional_field_back_to_none():
         ("lr", "-1", r"TrainConfig.lr must be > 0.0"),
         ("env.stance", "dance", r"EnvConfig.stance must be one of"),
         ("n_steps", "None", r"n_steps must be an integer, got 'None'"),  # not an optional field
+        ("env.time_in_obs", "maybe", r"env.time_in_obs must be true or false, got 'maybe'"),
+        ("env.shaping_gamma", "1.5", r"EnvConfig.shaping_gamma must be >= 0.0 and <= 1.0, got 1.5"),
+        ("head", "relu", r"TrainConfig.head must be one of \['linear', 'tanh'\], got 'relu'"),
+        ("lr_schedule", "cosine", r"TrainConfig.lr_schedule must be one of .*'anneal_fixed'.*got 'cosine'"),
+        ("lr_anneal_steps", "0", r"TrainConfig.lr_anneal_steps must be an integer >= 1, got 0"),
+        ("discount_shaping", "yes", r"discount_shaping must be true or false, got 'yes'"),
     ],
 )
 def test_override_errors_name_the_path_and_what_is_allowed(path, text, match):
@@ -279,3 +292,44 @@ def test_map_dependent_checks_run_where_the_scenario_is_built():
     with pytest.raises(ValueError, match="cannot place 400 units"):
         check_config(EnvConfig(sim=SimConfig(map="flat", n_enemies=400)))
     assert ClusterEnv(EnvConfig(sim=SimConfig(map="skirmish"), decomposition="independent", k=99)).n_groups == 6
+
+
+# ------------------------------------------------------------------------------------ learner options
+def test_learner_options_default_to_todays_behaviour():
+    """Each learner option under test (issue 13) is off by default, so an old run's config reads
+    back as it trained and the published results stand."""
+    t = TrainConfig()
+    assert (t.env.time_in_obs, t.env.shaping_gamma) == (False, None)
+    assert (t.head, t.lr_schedule, t.anneal_lr, t.discount_shaping) == ("tanh", "anneal_total", True, False)
+    old = train_config_from_dict(json.loads(json.dumps(OLD_CONFIG)))
+    assert old.env.time_in_obs is False and old.env.shaping_gamma is None and old.head == "tanh"
+    assert old.resolved_env.shaping_gamma is None
+
+
+def test_discount_shaping_takes_the_trainers_gamma():
+    t = TrainConfig(gamma=0.97, discount_shaping=True)
+    assert t.env.shaping_gamma is None and t.resolved_env.shaping_gamma == 0.97
+    # setting both to the same value is fine; to different values names both
+    both = TrainConfig(env=EnvConfig(shaping_gamma=0.97), gamma=0.97, discount_shaping=True)
+    assert both.resolved_env.shaping_gamma == 0.97
+    with pytest.raises(ValueError, match=r"discount_shaping=True sets env.shaping_gamma to gamma=0.99, but "
+                                         r"env.shaping_gamma=0.9"):
+        TrainConfig(env=EnvConfig(shaping_gamma=0.9), discount_shaping=True)
+    # an explicit env.shaping_gamma without the switch is used as given
+    assert TrainConfig(env=EnvConfig(shaping_gamma=0.9)).resolved_env.shaping_gamma == 0.9
+
+
+def test_lr_schedule_checks_name_the_conflict():
+    small = dict(env=EnvConfig(sim=SimConfig(n_battles=8)), n_steps=4, n_minibatches=2, total_steps=320)
+    with pytest.raises(ValueError, match=r"lr_anneal_steps=31 is less than one rollout \(32 decisions\)"):
+        TrainConfig(**small, lr_schedule="anneal_fixed", lr_anneal_steps=31)
+    TrainConfig(**small, lr_schedule="anneal_fixed", lr_anneal_steps=32)
+    TrainConfig(**small, lr_anneal_steps=1)  # ignored unless anneal_fixed
+    with pytest.raises(ValueError, match=r"anneal_lr=False means a constant learning rate.*'anneal_fixed'"):
+        TrainConfig(**small, anneal_lr=False, lr_schedule="anneal_fixed")
+
+
+def test_learner_options_round_trip_through_json():
+    cfg = TrainConfig(env=EnvConfig(time_in_obs=True, shaping_gamma=0.99), head="linear", lr_schedule="anneal_fixed",
+                      lr_anneal_steps=1_000_000, discount_shaping=True)
+    assert train_config_from_dict(json.loads(json.dumps(config_to_dict(cfg)))) == cfg
