@@ -55,6 +55,9 @@ class MapSpec:
     unit_jitter: float = 0.15  # per-unit shift per episode
     # random split: squad 0 gets a uniform integer fraction in [lo, hi] of the enemies, squad 1 the rest
     split: tuple[float, float] | None = None
+    # random enemy total: each episode draws a uniform integer in [lo, hi] (hi <= n_enemies); the
+    # enemies beyond it spawn dead in the fixed-size array (no health, never act, never count)
+    enemy_range: tuple[int, int] | None = None
     objective: tuple[float, float, float] | None = None  # (x, y, radius) enemies try to hold
     capture_s: float = 2.0
     # (x0, y0, x1, y1): where a spawn curriculum (`reset(..., spread=p)`) may put the allied block's
@@ -108,19 +111,24 @@ DEFENSE = MapSpec(
     name="defense",
     size=(64.0, 64.0),
     allies=Block(center=(32.0, 14.0), cols=5),
+    # six abreast: a wide enemy front; the squads' blocks fill from the top row, so a lane's
+    # smaller share starts further back and arrives later
     squads=(
-        Squad(Block(center=(10.0, 53.0), cols=4), Stance.ATTACK_MOVE, (32.0, 10.0)),
-        Squad(Block(center=(54.0, 53.0), cols=4), Stance.ATTACK_MOVE, (32.0, 10.0)),
+        Squad(Block(center=(10.0, 50.0), cols=6), Stance.ATTACK_MOVE, (32.0, 10.0)),
+        Squad(Block(center=(54.0, 50.0), cols=6), Stance.ATTACK_MOVE, (32.0, 10.0)),
     ),
-    # 38: two line fights sized to the lanes win clearly; an army caught between the lanes still loses
-    n_enemies=38,
+    # the paper's "randomly chosen number of enemies": a uniform total in 30-60 each episode, the
+    # slots beyond it spawn dead; the array holds the range's maximum
+    n_enemies=60,
+    enemy_range=(30, 60),
     # the divider reaches down to y=27, close to the allies: an army that walks at the enemy centroid
     # meets it early and gets caught between the lanes
     terrain=((27.0, 27.0, 37.0, 64.0),),
     split=(0.2, 0.8),
     objective=(32.0, 10.0, 4.0),
     time_limit_s=90.0,
-    description="two lanes meet at the allies' point; a random share of the enemy comes down each",
+    description="two lanes meet at the allies' point; a random number of enemies, a random share of "
+    "them down each lane",
 )
 
 SKIRMISH = MapSpec(
@@ -155,6 +163,7 @@ class Spawn:
     squad_goal: jnp.ndarray  # [S, 2]; NaN rows mean "hold the spawn point"
     squad_count: jnp.ndarray  # [S] int32 enemies per squad without a random split
     split: jnp.ndarray  # [2] (lo, hi) fraction of the enemies that squad 0 gets, if has_split
+    enemy_range: jnp.ndarray  # [2] int32 (lo, hi) inclusive range of the episode's enemy total
     army_jitter: float
     unit_jitter: float
     region: jnp.ndarray  # [4] (x0, y0, x1, y1) spawn-curriculum region for the centre of ally_slots (NaN: none)
@@ -234,6 +243,11 @@ def make_scenario(
     if capacity is not None:
         raise ValueError(capacity)
 
+    lo, hi = spec.enemy_range if spec.enemy_range is not None else (ne, ne)
+    if not 1 <= lo <= hi:
+        raise ValueError(f"map {spec.name!r}: enemy_range must satisfy 1 <= lo <= hi, got {spec.enemy_range}")
+    # fewer enemies than the map's default: the range shrinks with the array, keeping its width
+    lo, hi = min(lo, ne), min(hi, ne)
     if spec.split is None:
         shares = np.asarray([s.share for s in spec.squads], np.float64)
         counts = np.floor(shares / shares.sum() * ne).astype(np.int32)
@@ -267,6 +281,7 @@ def make_scenario(
         squad_goal=jnp.asarray(goals),
         squad_count=jnp.asarray(counts),
         split=jnp.asarray(split),
+        enemy_range=jnp.asarray((lo, hi), jnp.int32),
         army_jitter=spec.army_jitter,
         unit_jitter=spec.unit_jitter,
         region=jnp.asarray(spec.spawn_region if spec.spawn_region else (np.nan,) * 4, jnp.float32),
@@ -325,9 +340,12 @@ def reset(key: jax.Array, scenario: Scenario, spread=0.0) -> BattleState:
     shift = shift.at[0].add(jnp.where(use, where - sp.ally_slots.mean(0), 0.0))
     wiggle = jax.random.uniform(k_unit, (na + ne, 2), minval=-sp.unit_jitter, maxval=sp.unit_jitter)
 
+    # the episode's enemy total (its own key, so the other draws do not depend on it); enemies
+    # from `total` on spawn dead
+    total = jax.random.randint(jax.random.fold_in(key, 2), (), sp.enemy_range[0], sp.enemy_range[1] + 1)
     # squad membership: enemy i belongs to the first squad whose cumulative count exceeds i
     frac = jax.random.uniform(k_split, (), minval=sp.split[0], maxval=sp.split[1])
-    n0_split = jnp.clip(jnp.round(frac * ne), 0, ne).astype(jnp.int32)
+    n0_split = jnp.clip(jnp.round(frac * total), 0, total).astype(jnp.int32)
     counts = jnp.stack([n0_split, ne - n0_split]) if sp.has_split else sp.squad_count
     bounds = jnp.cumsum(counts)
     i = jnp.arange(ne)
@@ -335,17 +353,20 @@ def reset(key: jax.Array, scenario: Scenario, spread=0.0) -> BattleState:
     start = jnp.concatenate([jnp.zeros(1, jnp.int32), bounds[:-1]])
     slot = i - start[squad]
     enemy_pos = sp.squad_slots[squad, slot] + shift[1]
+    live = jnp.concatenate([jnp.ones(na, bool), i < total])
 
     pos = jnp.concatenate([sp.ally_slots + shift[0], enemy_pos]) + wiggle
     goal = sp.squad_goal[squad]
     enemy_goal = jnp.where(jnp.isnan(goal), enemy_pos, goal)
     stance = jnp.concatenate([jnp.full(na, Stance.MOVE, jnp.int32), sp.squad_stance[squad]])
+    stance = jnp.where(live, stance, Stance.HOLD)
     target = jnp.concatenate([pos[:na], enemy_goal])
+    target = jnp.where(live[:, None], target, pos)
     u = scenario.params.units
     return BattleState(
         pos=pos,
-        health=u.max_health,
-        shield=u.max_shield,
+        health=jnp.where(live, u.max_health, 0.0),
+        shield=jnp.where(live, u.max_shield, 0.0),
         cooldown=jnp.zeros(na + ne, jnp.float32),
         orders=Orders(target=target, stance=stance),
         tick=jnp.zeros((), jnp.int32),
