@@ -53,7 +53,9 @@ def episode_metrics(pos: np.ndarray, hp: np.ndarray, n_allies: int, reach2: np.n
     t1, b, _ = hp.shape
     idx = np.arange(b)
     e_from_left = pos[0, :, na:, 0] < mid_x  # [B, E] the lane each enemy came down
-    enemy_left = e_from_left.mean(1)
+    # the share of the enemies alive at the start (defense spawns those beyond its random total dead)
+    e_alive0 = hp[0, :, na:] > 0
+    enemy_left = (e_from_left & e_alive0).sum(1) / np.maximum(e_alive0.sum(1), 1)
     lost = hp[:-1].sum(2) - hp[1:].sum(2) > 1e-3  # [T, B] someone lost health in decision t
     has_contact = lost.any(0)
     c = np.where(has_contact, lost.argmax(0) + 1, t1 - 1)  # state index just after first damage
