@@ -81,7 +81,36 @@ def flat_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.
     return jnp.clip((goal[None, :] - cen) / action_scale, -1.0, 1.0)
 
 
-GROUP_POLICIES = {"flat": flat_groups, "hill": hill_groups}
+def defense_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
+    """[G, 2] actions for defense: whole groups go down the lanes in proportion to the enemy there.
+
+    Each decision the living enemies are split by lane (left or right of the map's middle) and the
+    living groups are ranked by the x of their centres; the leftmost groups, taken whole until they
+    hold the left lane's share of the living allies (a group goes left when the allies before it
+    plus half its own are short of that share), attack-move at the centroid of the left lane's
+    enemies, the others at the right lane's. A lane without living enemies gets no group. K-means
+    on one block makes near-equal groups, so k sets how finely the army splits (k >= 4).
+    """
+    na = scenario.n_allies
+    k = groups.centers.shape[0]
+    cen = groups.centers
+    epos, ealive = battle.pos[na:], battle.alive[na:]
+    left = ealive & (epos[:, 0] < 0.5 * scenario.params.size[0])
+    lanes = jnp.stack([left, ealive & ~left])  # [2, E]
+    everyone = (epos * ealive[:, None]).sum(0) / jnp.maximum(ealive.sum(), 1)
+    n = lanes.sum(1)
+    centroid = jnp.where((n > 0)[:, None], (lanes[:, :, None] * epos).sum(1) / jnp.maximum(n, 1)[:, None],
+                         everyone)  # [2, 2]
+    share = n[0] / jnp.maximum(n.sum(), 1)
+    size = jnp.sum(groups.labels[None, :] == jnp.arange(k)[:, None], axis=1) * groups.alive  # [G]
+    order = jnp.argsort(jnp.where(groups.alive, cen[:, 0], jnp.inf))
+    before = jnp.cumsum(size[order]) - size[order]  # allies in the groups further left, by rank
+    go_left = jnp.zeros(k, bool).at[order].set(before + 0.5 * size[order] < share * size.sum())
+    goal = jnp.where(go_left[:, None], centroid[0][None, :], centroid[1][None, :])
+    return jnp.clip((goal - cen) / action_scale, -1.0, 1.0)
+
+
+GROUP_POLICIES = {"flat": flat_groups, "hill": hill_groups, "defense": defense_groups}
 
 
 def stay_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
