@@ -110,7 +110,12 @@ def defense_groups(groups, battle, scenario: Scenario, action_scale: float) -> j
     return jnp.clip((goal - cen) / action_scale, -1.0, 1.0)
 
 
-GROUP_POLICIES = {"flat": flat_groups, "hill": hill_groups, "defense": defense_groups}
+GROUP_POLICIES = {
+    "flat": flat_groups,
+    "hill": hill_groups,
+    "defense": defense_groups,
+    "defense_random": defense_groups,
+}
 
 
 def stay_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:

@@ -111,6 +111,25 @@ DEFENSE = MapSpec(
     name="defense",
     size=(64.0, 64.0),
     allies=Block(center=(32.0, 14.0), cols=5),
+    squads=(
+        Squad(Block(center=(10.0, 53.0), cols=4), Stance.ATTACK_MOVE, (32.0, 10.0)),
+        Squad(Block(center=(54.0, 53.0), cols=4), Stance.ATTACK_MOVE, (32.0, 10.0)),
+    ),
+    # 38: two line fights sized to the lanes win clearly; an army caught between the lanes still loses
+    n_enemies=38,
+    # the divider reaches down to y=27, close to the allies: an army that walks at the enemy centroid
+    # meets it early and gets caught between the lanes
+    terrain=((27.0, 27.0, 37.0, 64.0),),
+    split=(0.2, 0.8),
+    objective=(32.0, 10.0, 4.0),
+    time_limit_s=90.0,
+    description="two lanes meet at the allies' point; a random share of the enemy comes down each",
+)
+
+DEFENSE_RANDOM = MapSpec(
+    name="defense_random",
+    size=(64.0, 64.0),
+    allies=Block(center=(32.0, 14.0), cols=5),
     # six abreast: a wide enemy front; the squads' blocks fill from the top row, so a lane's
     # smaller share starts further back and arrives later
     squads=(
@@ -127,8 +146,8 @@ DEFENSE = MapSpec(
     split=(0.2, 0.8),
     objective=(32.0, 10.0, 4.0),
     time_limit_s=90.0,
-    description="two lanes meet at the allies' point; a random number of enemies, a random share of "
-    "them down each lane",
+    # not yet well posed: no scripted army found wins it (docs/training.md, "Well-posedness")
+    description="defense with a random number of enemies (30-60) and a random share of them down each lane",
 )
 
 SKIRMISH = MapSpec(
@@ -142,7 +161,7 @@ SKIRMISH = MapSpec(
     description="a trivial map for smoke tests: 6 allies win by walking to 3 holding enemies",
 )
 
-MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, SKIRMISH)}
+MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, DEFENSE_RANDOM, SKIRMISH)}
 
 
 def get_map(name: str) -> MapSpec:

@@ -141,6 +141,7 @@ REFERENCE: dict[str, Controller] = {
     "flat": flat_reference,
     "hill": hill_reference,
     "defense": defense_reference,
+    "defense_random": defense_reference,
 }
 POLICIES = ("blob", "reference", "hold")
 
