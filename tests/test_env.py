@@ -323,7 +323,7 @@ def test_a_hand_written_group_policy_wins_hill_through_the_env():
     out = evaluate_groups("hill", 16, k=3, stance="attack_move", seed=1)
     assert out["win_rate"] >= 0.8, out
     with pytest.raises(ValueError, match="no group-level policy"):
-        evaluate_groups("flat", 4, k=3, stance="move")
+        evaluate_groups("skirmish", 4, k=3, stance="move")
 
 
 def test_cold_start_with_several_seedings():
