@@ -55,12 +55,15 @@ def differences(old, new, prefix: str = "") -> list[str]:
     return [] if old == new else [f"{prefix[:-1] if prefix.endswith('.') else prefix}: {old!r} -> {new!r}"]
 
 
-def claim_dir(out: str, name: str, ident: dict, resume: bool, what: str) -> None:
+def claim_dir(out: str, name: str, ident: dict, resume: bool, what: str, normalise=None) -> None:
     """Create `out` holding `ident` as `out/name`, refusing (ValueError) to mix two different
-    {what}s in one directory, to restart one without `resume`, or to resume one that is not there."""
+    {what}s in one directory, to restart one without `resume`, or to resume one that is not there.
+    `normalise(held) -> dict`, if given, brings what an older version wrote to today's form first."""
     path = os.path.join(out, name)
     if os.path.exists(path):
         held = read_json(path)
+        if normalise is not None:
+            held = normalise(held)
         if held != ident:
             diff = differences(held, ident)
             shown = "; ".join(diff[:5]) + (f"; and {len(diff) - 5} more" if len(diff) > 5 else "")
@@ -121,8 +124,13 @@ def default_out(cfg) -> str:
 
 
 def prepare_run_dir(out: str, cfg_dict: dict, resume: bool) -> None:
-    """Create the run directory with its config.json, refusing to mix two different runs in one."""
-    claim_dir(out, "config.json", cfg_dict, resume, "run")
+    """Create the run directory with its config.json, refusing to mix two different runs in one. A
+    config.json written by an older version (a stored resolution, fields added since) is read back
+    through `train_config_from_dict` first, so such a run still resumes."""
+    from marl_cluster.config import config_to_dict, train_config_from_dict
+
+    claim_dir(out, "config.json", cfg_dict, resume, "run",
+              normalise=lambda held: config_to_dict(train_config_from_dict(held)))
 
 
 def check_launch(out: str, processes: int, resume: bool) -> None:

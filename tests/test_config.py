@@ -333,3 +333,19 @@ def test_learner_options_round_trip_through_json():
     cfg = TrainConfig(env=EnvConfig(time_in_obs=True, shaping_gamma=0.99), head="linear", lr_schedule="anneal_fixed",
                       lr_anneal_steps=1_000_000, discount_shaping=True)
     assert train_config_from_dict(json.loads(json.dumps(config_to_dict(cfg)))) == cfg
+
+
+def test_an_old_run_directory_can_be_claimed_again_for_resume(tmp_path):
+    """`--resume` compares the stored config.json with today's config of the same run: an older
+    version's file (resolution stored, fields added since missing) must count as the same run."""
+    from marl_cluster import runs
+
+    out = tmp_path / "old_run"
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps(OLD_CONFIG))
+    today = config_to_dict(train_config_from_dict(json.loads(json.dumps(OLD_CONFIG))))
+    runs.prepare_run_dir(str(out), today, resume=True)
+    assert json.loads((out / "config.json").read_text()) == today
+    changed = {**today, "lr": today["lr"] * 2}
+    with pytest.raises(ValueError, match="holds a different run"):
+        runs.prepare_run_dir(str(out), changed, resume=True)
