@@ -27,7 +27,9 @@ def one_line_error(capsys, call, *args) -> str:
 def test_a_map_without_a_reference_strategy(capsys, main, tmp_path):
     err = one_line_error(capsys, main, "skirmish", "--policy", "reference", *(
         ["--out", str(tmp_path / "x.gif")] if main is replay.main else []))
-    assert "map 'skirmish' has no reference strategy; maps with one: ['defense', 'flat', 'hill']" in err
+    from marl_cluster.sim.scripted import REFERENCE
+
+    assert f"map 'skirmish' has no reference strategy; maps with one: {sorted(REFERENCE)}" in err
     assert not (tmp_path / "x.gif").exists()
 
 
