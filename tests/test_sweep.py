@@ -31,6 +31,7 @@ def tiny(tmp_path_factory):
     return out, p
 
 
+@pytest.mark.slow  # the `tiny` sweep trains three configurations in subprocesses (about 80 s)
 def test_sweep_writes_every_artefact(tiny):
     out, p = tiny
     for name in ("sweep.json", "scripted.json", "curves.csv", "summary.csv", "summary.md", "curves.png", "vs_k.png"):
@@ -53,6 +54,7 @@ def test_sweep_writes_every_artefact(tiny):
     assert "kmeans_k2" in p.stdout and "independent" in p.stdout  # the table is printed
 
 
+@pytest.mark.slow  # the `tiny` sweep trains three configurations in subprocesses (about 80 s)
 def test_resume_skips_finished_configurations(tiny):
     out, _ = tiny
     again = sweep(*TINY, "--out", out, check=False)
@@ -77,12 +79,14 @@ def test_bad_input_fails_before_training(tmp_path, args, message):
     assert not os.path.exists(tmp_path / "s" / "sweep.json")
 
 
+@pytest.mark.slow  # the `tiny` sweep trains three configurations in subprocesses (about 80 s)
 def test_a_different_sweep_in_the_same_directory_is_refused(tiny):
     out, _ = tiny
     p = sweep(*[a if a != "2" else "3" for a in TINY], "--out", out, "--resume", check=False)
     assert p.returncode == 2 and "different sweep" in p.stderr
 
 
+@pytest.mark.slow  # the `tiny` sweep trains three configurations in subprocesses (about 80 s)
 def test_report_collects_a_sweep_into_results_md(tiny, tmp_path):
     out, _ = tiny
     claims = tmp_path / "claims.md"
