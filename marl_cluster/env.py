@@ -23,7 +23,7 @@ from marl_cluster.config import TRAIN_BATTLES, EnvConfig, SimConfig, TrainConfig
 from marl_cluster.control import decompose, execute, observe
 from marl_cluster.control.decompose import Groups
 from marl_cluster.control.observe import Observation
-from marl_cluster.sim import maps, physics, rollout
+from marl_cluster.sim import maps, rollout
 from marl_cluster.sim.maps import Scenario
 from marl_cluster.sim.types import LOSS, RUNNING, TIMEOUT, WIN, BattleState
 
@@ -228,13 +228,7 @@ class ClusterEnv:
             state.groups, actions, battle.pos[:na], self.config.action_scale, sc.params.size, self._stance
         )
         battle = rollout.set_ally_orders(battle, orders, na)
-
-        def tick(b, _):
-            b, tick_info = physics.tick(b, sc.params)
-            return b, (b, tick_info)
-
-        battle, (tick_states, tick_infos) = jax.lax.scan(tick, battle, None, length=self.config.sim.frame_skip)
-        ticks = rollout.StepInfo(damage_dealt=tick_infos.damage_dealt.sum(), damage_taken=tick_infos.damage_taken.sum())
+        battle, ticks, (tick_states, tick_infos) = rollout.run_ticks_kept(battle, sc, self.config.sim.frame_skip)
         groups = self.cluster(key, battle, state.groups)
         out = battle.outcome
         was_running = state.battle.outcome == RUNNING

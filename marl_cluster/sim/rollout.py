@@ -52,15 +52,23 @@ def set_ally_orders(state: BattleState, orders: Orders, n_allies: int) -> Battle
     )
 
 
-def run_ticks(state: BattleState, scenario: Scenario, n_ticks: int) -> tuple[BattleState, StepInfo]:
-    """Advance one battle `n_ticks` ticks, summing the damage of each tick."""
+def run_ticks_kept(state: BattleState, scenario: Scenario, n_ticks: int):
+    """Advance one battle `n_ticks` ticks: (final state, summed `StepInfo`, (the state after each
+    tick [n_ticks], each tick's `TickInfo` [n_ticks])). Unused, the per-tick outputs cost nothing
+    under jit (the scan's unused outputs are dropped)."""
 
     def body(s, _):
         s, info = physics.tick(s, scenario.params)
-        return s, (info.damage_dealt, info.damage_taken)
+        return s, (s, info)
 
-    state, (dealt, taken) = jax.lax.scan(body, state, None, length=n_ticks)
-    return state, StepInfo(damage_dealt=dealt.sum(), damage_taken=taken.sum())
+    state, (states, infos) = jax.lax.scan(body, state, None, length=n_ticks)
+    summed = StepInfo(damage_dealt=infos.damage_dealt.sum(), damage_taken=infos.damage_taken.sum())
+    return state, summed, (states, infos)
+
+
+def run_ticks(state: BattleState, scenario: Scenario, n_ticks: int) -> tuple[BattleState, StepInfo]:
+    """Advance one battle `n_ticks` ticks, summing the damage of each tick."""
+    return run_ticks_kept(state, scenario, n_ticks)[:2]
 
 
 def decision_step(
