@@ -203,6 +203,7 @@ class SimConfig:
 # --------------------------------------------------------------------------------------- env
 DECOMPOSITIONS = ("kmeans", "independent", "grid")
 STANCE_NAMES = tuple(s.label for s in GROUP_STANCES)
+TERMINAL_POTENTIALS = ("zero", "final")  # EnvConfig.terminal_potential
 # the image size of an environment used on its own (EnvConfig.resolution None, no TrainConfig);
 # a TrainConfig's environment takes its preset's instead
 DEFAULT_RESOLUTION = 32
@@ -259,6 +260,14 @@ class EnvConfig:
     # (Ng et al. 1999); undiscounted it pays a little for standing still under gamma < 1.
     # `TrainConfig.discount_shaping` sets it to the trainer's gamma.
     shaping_gamma: float | None = None
+    # terminal_potential: the potential the shaping gives an episode's end. "zero" (today's):
+    # phi(end) = 0 however the episode ended, the textbook form; its last term, -phi(s), pays an
+    # episode that times out far from the enemy back every cell it never closed (about +0.5 on
+    # hill from the spawn, as much as the time-out penalty costs), so under gamma < 1 hanging back
+    # at the end is nearly free. "final": phi(end) is the final state's own potential, which is
+    # already 0 after a wipe-out (wins and losses by elimination are unchanged); a time-out keeps
+    # what distance it ended at, so the shaping sums to phi(end) - phi(start) undiscounted.
+    terminal_potential: str = "zero"
 
     def __post_init__(self):
         c = "EnvConfig"
@@ -282,6 +291,7 @@ class EnvConfig:
             raise ValueError(f"{c}.time_in_obs must be true or false, got {self.time_in_obs!r}")
         if self.shaping_gamma is not None:
             check_float(c, "shaping_gamma", self.shaping_gamma, 0.0, 1.0)
+        check_choice(c, "terminal_potential", self.terminal_potential, TERMINAL_POTENTIALS)
 
     @property
     def image_resolution(self) -> int:

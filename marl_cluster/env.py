@@ -245,7 +245,10 @@ class ClusterEnv:
             # so every episode's shaping sums to -phi(start) in the return discounted by g and the best
             # policy does not change; it only tells the learner early that closing in on the enemy is
             # how damage happens. g = 1 (EnvConfig.shaping_gamma None) is today's undiscounted term.
-            shaping = shaping_term(self.potential(state.battle), self.potential(battle), done, c.shaping_gamma)
+            # terminal_potential "final": phi(end) is the final state's, so an episode that times out
+            # far from the enemy is not paid back what it did not close (a wipe-out has phi = 0 anyway)
+            end = done if c.terminal_potential == "zero" else jnp.zeros_like(done)
+            shaping = shaping_term(self.potential(state.battle), self.potential(battle), end, c.shaping_gamma)
             reward = reward + c.approach_shaping * shaping
         ep_len = state.episode_length + 1
         new = EnvState(battle=battle, groups=groups, episode_return=ep_ret, episode_length=ep_len)

@@ -228,6 +228,7 @@ def test_a_bad_config_dict_names_what_is_wrong(mutate, match):
         ("env.time_in_obs", "true", True),
         ("env.shaping_gamma", "0.99", 0.99),
         ("env.shaping_gamma", "None", None),
+        ("env.terminal_potential", "final", "final"),
         ("head", "linear", "linear"),
         ("lr_schedule", "anneal_fixed", "anneal_fixed"),
         ("lr_anneal_steps", "1000000", 1000000),
@@ -265,6 +266,7 @@ def test_override_sets_an_optional_field_back_to_none():
         ("n_steps", "None", r"n_steps must be an integer, got 'None'"),  # not an optional field
         ("env.time_in_obs", "maybe", r"env.time_in_obs must be true or false, got 'maybe'"),
         ("env.shaping_gamma", "1.5", r"EnvConfig.shaping_gamma must be >= 0.0 and <= 1.0, got 1.5"),
+        ("env.terminal_potential", "last", r"EnvConfig.terminal_potential must be one of \['final', 'zero'\], got 'last'"),
         ("head", "relu", r"TrainConfig.head must be one of \['linear', 'tanh'\], got 'relu'"),
         ("lr_schedule", "cosine", r"TrainConfig.lr_schedule must be one of .*'anneal_fixed'.*got 'cosine'"),
         ("lr_anneal_steps", "0", r"TrainConfig.lr_anneal_steps must be an integer >= 1, got 0"),
@@ -281,7 +283,7 @@ def test_map_dependent_checks_run_where_the_scenario_is_built():
     from marl_cluster.env import ClusterEnv, check_config, default_train_config
 
     cfg = EnvConfig(sim=SimConfig(map="moon"))  # a config alone cannot know the maps
-    known = r"SimConfig.map must be one of \['defense', 'defense_random', 'flat', 'hill', 'skirmish'\], got 'moon'"
+    known = r"SimConfig.map must be one of \['defense', 'flat', 'hill', 'skirmish'\], got 'moon'"
     for build in (check_config, ClusterEnv):
         with pytest.raises(ValueError, match=known):
             build(cfg)

@@ -13,6 +13,7 @@ from marl_cluster.config import EnvConfig, SimConfig
 from marl_cluster.control import decompose
 from marl_cluster.env import ClusterEnv
 from marl_cluster.sim import maps
+from marl_cluster.sim.types import TIMEOUT
 
 CFG = EnvConfig(sim=SimConfig(map="hill", n_battles=4), k=4, resolution=16, approach_shaping=0.0)
 
@@ -108,6 +109,35 @@ def test_approach_shaping_is_potential_based(env, episode, gamma):
         disc = (1.0 if gamma is None else gamma) ** np.arange(t_end + 1)
         extra = (disc * (shaped[: t_end + 1, b] - rewards[: t_end + 1, b])).sum()
         np.testing.assert_allclose(extra, -c * phi0[b], rtol=1e-4, atol=1e-4)
+
+
+def test_final_terminal_potential_keeps_what_a_time_out_did_not_close(env, episode):
+    """EnvConfig.terminal_potential: the same battles and actions (played without auto-reset) give
+    the same rewards under "zero" and "final" at every decision but the last, where "final" adds
+    c * phi(s_end), the end state's own potential. Here the episodes time out apart from the enemy,
+    so phi(s_end) < 0: "zero" paid them back that distance, "final" does not."""
+    (_, first_state), *_ = episode
+    e0, params = env
+    c = 2.0
+    envs = [ClusterEnv(dataclasses.replace(CFG, approach_shaping=c, terminal_potential=t)) for t in ("zero", "final")]
+    actions = jnp.tile(jnp.array([[1.0, 0.0]]), (4, e0.n_groups, 1))
+    runs = []
+    for e in envs:
+        step = jax.jit(jax.vmap(e.step_env, in_axes=(0, 0, 0, None)))
+        state, rewards, dones = first_state, [], []
+        for t in range(e.n_decisions):
+            _, state, r, d, _ = step(jax.random.split(jax.random.PRNGKey(t + 1), 4), state, actions, params)
+            rewards.append(np.asarray(r))
+            dones.append(np.asarray(d))
+        runs.append((np.stack(rewards), np.stack(dones), state))
+    (r0, d0, end0), (r1, d1, end1) = runs
+    np.testing.assert_array_equal(d0, d1)
+    phi_end = np.asarray(jax.vmap(envs[1].potential)(end1.battle))
+    assert np.all(np.asarray(end1.battle.outcome) == TIMEOUT) and np.all(phi_end < 0)
+    for b in range(4):
+        t_end = int(np.argmax(d0[:, b]))
+        np.testing.assert_allclose(r1[:t_end, b], r0[:t_end, b], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(r1[t_end, b] - r0[t_end, b], c * phi_end[b], rtol=1e-4, atol=1e-6)
 
 
 def test_discounted_shaping_sums_to_minus_the_first_potential_by_hand():
