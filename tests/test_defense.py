@@ -15,7 +15,7 @@ from marl_cluster.sim.types import ATTACK_MOVE, HOLD, LOSS, RUNNING, WIN
 
 @pytest.fixture(scope="module")
 def defense():
-    return maps.make_scenario("defense_random")
+    return maps.make_scenario("defense")
 
 
 @pytest.fixture(scope="module")
@@ -25,15 +25,15 @@ def spawned(defense):
 
 
 def test_total_is_drawn_per_episode_over_the_whole_range(defense, spawned):
-    lo, hi = maps.DEFENSE_RANDOM.enemy_range
-    assert hi > 45 and defense.n_enemies == hi == maps.DEFENSE_RANDOM.n_enemies
+    lo, hi = maps.DEFENSE.enemy_range
+    assert hi > 45 and defense.n_enemies == hi == maps.DEFENSE.n_enemies
     na = defense.n_allies
     total = np.asarray(spawned.alive[:, na:].sum(1))
     assert total.min() == lo and total.max() == hi
     counts = np.bincount(total - lo, minlength=hi - lo + 1)
     assert (counts > 0).all()  # every total in the range occurs
-    # uniform: 2048 draws over 31 values, about 66 each
-    assert counts.min() > 30 and counts.max() < 110
+    # uniform: 2048 draws over 21 values, about 98 each
+    assert counts.min() > 55 and counts.max() < 150
     # the living enemies are the first `total` slots, split between the lanes
     alive = np.asarray(spawned.alive[:, na:])
     np.testing.assert_array_equal(alive, np.arange(defense.n_enemies)[None] < total[:, None])
@@ -114,7 +114,7 @@ def test_one_group_standing_at_the_point_loses():
     between the lanes (issue 13: a trivial policy wins <= 30 %)."""
     from marl_cluster import evaluation as ev
 
-    env = ev.group_policy_env("defense_random", 1, "attack_move")
+    env = ev.group_policy_env("defense", 1, "attack_move")
     play = ev.make_env_play(env, ev.group_actor(env, lambda g, b, sc, c: jnp.zeros_like(g.centers)), 64)
     out = np.asarray(play(None, jax.random.PRNGKey(0))["outcome"])
     assert (out == WIN).mean() <= 0.3

@@ -22,19 +22,14 @@ EPISODES = 48  # one batch: a single compiled player per row
 WINNING = [
     ("flat", 4),
     ("hill", 3),
-    ("defense", 10),  # whole groups go down the lanes by share: 10 groups to come close to the split
+    ("defense", 8),  # whole groups hold the lanes' gaps by share: 8 groups to come close to the split
 ]
 
 # (map, trivial policy) that must lose: `TRIVIAL_GROUP_POLICIES`, each with its own k
 TRIVIAL = [
     (m, p)
-    for m in ("flat", "hill")
+    for m in ("flat", "hill", "defense")
     for p in ("stay", "k1_centroid", "all_centroid")
-] + [
-    # defense's k1_centroid wins 39.4 % of 1,000 (above the issue's 30 %): not a row until the map
-    # is changed so that it loses
-    ("defense", "stay"),
-    ("defense", "all_centroid"),
 ]
 
 MIN_WIN = 0.8

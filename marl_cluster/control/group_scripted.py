@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from marl_cluster.sim.maps import Scenario
+from marl_cluster.sim.maps import DEFENSE_EXIT, DEFENSE_GAP_X, DEFENSE_WAIT_S, DEFENSE_WALL_Y, Scenario
 from marl_cluster.sim.scripted import hill_lanes
 
 
@@ -81,40 +81,57 @@ def flat_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.
     return jnp.clip((goal[None, :] - cen) / action_scale, -1.0, 1.0)
 
 
-def defense_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
-    """[G, 2] actions for defense: whole groups go down the lanes in proportion to the enemy there.
-
-    Each decision the living enemies are split by lane (left or right of the map's middle) and the
-    living groups are ranked by the x of their centres; the leftmost groups, taken whole until they
-    hold the left lane's share of the living allies (a group goes left when the allies before it
-    plus half its own are short of that share), attack-move at the centroid of the left lane's
-    enemies, the others at the right lane's. A lane without living enemies gets no group. K-means
-    on one block makes near-equal groups, so k sets how finely the army splits (k >= 4).
-    """
+def _defense_lanes(battle, scenario: Scenario):
+    """The living enemies split by lane (left or right of the map's middle): ([2, E] masks,
+    [2] counts, [2, 2] centroids, a lane without enemies taking everyone's centroid)."""
     na = scenario.n_allies
-    k = groups.centers.shape[0]
-    cen = groups.centers
     epos, ealive = battle.pos[na:], battle.alive[na:]
     left = ealive & (epos[:, 0] < 0.5 * scenario.params.size[0])
     lanes = jnp.stack([left, ealive & ~left])  # [2, E]
     everyone = (epos * ealive[:, None]).sum(0) / jnp.maximum(ealive.sum(), 1)
     n = lanes.sum(1)
     centroid = jnp.where((n > 0)[:, None], (lanes[:, :, None] * epos).sum(1) / jnp.maximum(n, 1)[:, None],
-                         everyone)  # [2, 2]
-    share = n[0] / jnp.maximum(n.sum(), 1)
+                         everyone)
+    return lanes, n, centroid
+
+
+def _left_by_share(groups, share) -> jnp.ndarray:
+    """[G] bool: the leftmost living groups, taken whole until they hold `share` of the living
+    allies (a group goes left when the allies before it plus half its own are short of it)."""
+    k = groups.centers.shape[0]
     size = jnp.sum(groups.labels[None, :] == jnp.arange(k)[:, None], axis=1) * groups.alive  # [G]
-    order = jnp.argsort(jnp.where(groups.alive, cen[:, 0], jnp.inf))
+    order = jnp.argsort(jnp.where(groups.alive, groups.centers[:, 0], jnp.inf))
     before = jnp.cumsum(size[order]) - size[order]  # allies in the groups further left, by rank
-    go_left = jnp.zeros(k, bool).at[order].set(before + 0.5 * size[order] < share * size.sum())
-    goal = jnp.where(go_left[:, None], centroid[0][None, :], centroid[1][None, :])
-    return jnp.clip((goal - cen) / action_scale, -1.0, 1.0)
+    return jnp.zeros(k, bool).at[order].set(before + 0.5 * size[order] < share * size.sum())
+
+
+def defense_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
+    """[G, 2] actions for defense: hold each lane's gap with groups sized to the enemy coming down it.
+
+    Each decision the living groups are split between the lanes in proportion to the living
+    enemies in each (`_left_by_share`: whole groups, leftmost first). A lane's groups wait
+    `DEFENSE_EXIT` cells below its gap (`sim.maps.DEFENSE_GAP_X`) while any of its enemies is still
+    beyond the wall (for the first `DEFENSE_WAIT_S` seconds at most), so the enemy comes through the
+    gap a few at a time into all of their fire; then they attack-move at the lane's enemies; a lane
+    without living enemies sends its groups to the other. K-means on one block makes near-equal
+    groups, so k sets how finely the army splits (k >= 8 comes within a group of the share).
+    """
+    na = scenario.n_allies
+    lanes, n, centroid = _defense_lanes(battle, scenario)
+    exits = jnp.asarray([[x, DEFENSE_WALL_Y - DEFENSE_EXIT] for x in DEFENSE_GAP_X], jnp.float32)
+    beyond = (lanes & (battle.pos[na:, 1] > DEFENSE_WALL_Y)[None, :]).sum(1)  # [2] not yet through
+    wait = (beyond > 0) & (battle.tick * scenario.params.dt < DEFENSE_WAIT_S)
+    goal = jnp.where(wait[:, None], exits, centroid)
+    goal = jnp.where((n > 0)[:, None], goal, goal[::-1])
+    go_left = _left_by_share(groups, n[0] / jnp.maximum(n.sum(), 1))
+    goal = jnp.where(go_left[:, None], goal[0][None, :], goal[1][None, :])
+    return jnp.clip((goal - groups.centers) / action_scale, -1.0, 1.0)
 
 
 GROUP_POLICIES = {
     "flat": flat_groups,
     "hill": hill_groups,
     "defense": defense_groups,
-    "defense_random": defense_groups,
 }
 
 

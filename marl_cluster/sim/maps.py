@@ -107,47 +107,52 @@ HILL = MapSpec(
     description="a ridge with one narrow passage; the enemy holds a concave round the passage exit",
 )
 
+# defense's lane chokes: each lane is closed by a wall across it at y = DEFENSE_WALL_Y (3 cells
+# thick) with one DEFENSE_GAP-wide gap, centred on the lane's straight line from spawn to point
+DEFENSE_WALL_Y = 34.0
+DEFENSE_GAP = 6.0
+DEFENSE_GAP_X = (18.0, 46.0)  # the gaps' centres, left lane and right lane
+DEFENSE_DIVIDER = (27.0, 27.0, 37.0, 64.0)  # the wall between the lanes (x0, y0, x1, y1)
+# where the scripted defenders of a lane wait for its enemies: this many cells below the wall, so
+# the enemy comes through the gap a few at a time into all of their fire, and out of the reach of
+# the enemies still above the wall (which would chase them straight into it and stick there),
+# for at most DEFENSE_WAIT_S seconds (after that, an enemy still above the wall is stuck on it)
+DEFENSE_EXIT = 8.0
+DEFENSE_WAIT_S = 30.0
+
+
+def _defense_terrain() -> tuple[tuple[float, float, float, float], ...]:
+    """The divider, and each lane's wall left and right of its gap."""
+    y0, y1, half = DEFENSE_WALL_Y, DEFENSE_WALL_Y + 3.0, DEFENSE_GAP / 2
+    (xl, xr), (d0, d1) = DEFENSE_GAP_X, (DEFENSE_DIVIDER[0], DEFENSE_DIVIDER[2])
+    pieces = ((0.0, y0, xl - half, y1), (xl + half, y0, d0, y1), (d1, y0, xr - half, y1), (xr + half, y0, 64.0, y1))
+    return (DEFENSE_DIVIDER,) + tuple(r for r in pieces if r[2] - r[0] > 0)
+
+
 DEFENSE = MapSpec(
     name="defense",
     size=(64.0, 64.0),
     allies=Block(center=(32.0, 14.0), cols=5),
-    squads=(
-        Squad(Block(center=(10.0, 53.0), cols=4), Stance.ATTACK_MOVE, (32.0, 10.0)),
-        Squad(Block(center=(54.0, 53.0), cols=4), Stance.ATTACK_MOVE, (32.0, 10.0)),
-    ),
-    # 38: two line fights sized to the lanes win clearly; an army caught between the lanes still loses
-    n_enemies=38,
-    # the divider reaches down to y=27, close to the allies: an army that walks at the enemy centroid
-    # meets it early and gets caught between the lanes
-    terrain=((27.0, 27.0, 37.0, 64.0),),
-    split=(0.2, 0.8),
-    objective=(32.0, 10.0, 4.0),
-    time_limit_s=90.0,
-    description="two lanes meet at the allies' point; a random share of the enemy comes down each",
-)
-
-DEFENSE_RANDOM = MapSpec(
-    name="defense_random",
-    size=(64.0, 64.0),
-    allies=Block(center=(32.0, 14.0), cols=5),
-    # six abreast: a wide enemy front; the squads' blocks fill from the top row, so a lane's
-    # smaller share starts further back and arrives later
+    # six abreast; the squads' blocks fill from the top row, so a lane's smaller share starts
+    # further back and arrives later
     squads=(
         Squad(Block(center=(10.0, 50.0), cols=6), Stance.ATTACK_MOVE, (32.0, 10.0)),
         Squad(Block(center=(54.0, 50.0), cols=6), Stance.ATTACK_MOVE, (32.0, 10.0)),
     ),
-    # the paper's "randomly chosen number of enemies": a uniform total in 30-60 each episode, the
-    # slots beyond it spawn dead; the array holds the range's maximum
-    n_enemies=60,
-    enemy_range=(30, 60),
-    # the divider reaches down to y=27, close to the allies: an army that walks at the enemy centroid
-    # meets it early and gets caught between the lanes
-    terrain=((27.0, 27.0, 37.0, 64.0),),
+    # the paper's "randomly chosen number of enemies approaching in two directions": a uniform
+    # total in 30-50 each episode (the slots beyond it spawn dead; the array holds 50), of which a
+    # uniform 20-80 % comes down the left lane. Above about 40 the allies win only by holding the
+    # gaps' exits with groups sized to each lane (docs/training.md, "Well-posedness")
+    n_enemies=50,
+    enemy_range=(30, 50),
     split=(0.2, 0.8),
+    terrain=_defense_terrain(),
     objective=(32.0, 10.0, 4.0),
     time_limit_s=90.0,
-    # not yet well posed: no scripted army found wins it (docs/training.md, "Well-posedness")
-    description="defense with a random number of enemies (30-60) and a random share of them down each lane",
+    description=(
+        "two lanes, each through a 6-cell gap, meet at the allies' point; 30-50 enemies a battle, "
+        "a random share down each lane"
+    ),
 )
 
 SKIRMISH = MapSpec(
@@ -161,7 +166,7 @@ SKIRMISH = MapSpec(
     description="a trivial map for smoke tests: 6 allies win by walking to 3 holding enemies",
 )
 
-MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, DEFENSE_RANDOM, SKIRMISH)}
+MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, SKIRMISH)}
 
 
 def get_map(name: str) -> MapSpec:

@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import jax.numpy as jnp
 
-from marl_cluster.sim.maps import Scenario
+from marl_cluster.sim.maps import DEFENSE_EXIT, DEFENSE_GAP_X, DEFENSE_WAIT_S, DEFENSE_WALL_Y, Scenario
 from marl_cluster.sim.types import ATTACK_MOVE, HOLD, MOVE, BattleState, Orders
 
 Controller = Callable[[BattleState, Scenario], Orders]  # returns orders for the allies only, [A]
@@ -112,7 +112,9 @@ def hill_reference(state: BattleState, scenario: Scenario) -> Orders:
 
 
 def defense_reference(state: BattleState, scenario: Scenario) -> Orders:
-    """Two groups sized to what comes down each lane, each attack-moving into its lane."""
+    """Two groups sized to what comes down each lane, each holding its lane's gap exit while the
+    lane's enemies are beyond the wall (for `DEFENSE_WAIT_S` at most), then attacking them (the unit-level twin of
+    `control.group_scripted.defense_groups`)."""
     p = scenario.params
     na = scenario.n_allies
     apos, aalive = state.pos[:na], state.alive[:na]
@@ -126,9 +128,12 @@ def defense_reference(state: BattleState, scenario: Scenario) -> Orders:
     rank = jnp.argsort(jnp.argsort(jnp.where(aalive, apos[:, 0], jnp.inf)))
     go_left = rank < n_left
     everyone = _centroid(epos, ealive, apos.mean(0))
-    c_left = _centroid(epos, left, everyone)
-    c_right = _centroid(epos, right, everyone)
-    return _attack(jnp.where(go_left[:, None], c_left[None, :], c_right[None, :]))
+    beyond = (epos[:, 1] > DEFENSE_WALL_Y) & (state.tick * p.dt < DEFENSE_WAIT_S)
+    goals = []
+    for lane, x in ((left, DEFENSE_GAP_X[0]), (right, DEFENSE_GAP_X[1])):
+        exit_ = jnp.asarray([x, DEFENSE_WALL_Y - DEFENSE_EXIT], jnp.float32)
+        goals.append(jnp.where(jnp.any(lane & beyond), exit_, _centroid(epos, lane, everyone)))
+    return _attack(jnp.where(go_left[:, None], goals[0][None, :], goals[1][None, :]))
 
 
 def hold(state: BattleState, scenario: Scenario) -> Orders:
@@ -141,7 +146,6 @@ REFERENCE: dict[str, Controller] = {
     "flat": flat_reference,
     "hill": hill_reference,
     "defense": defense_reference,
-    "defense_random": defense_reference,
 }
 POLICIES = ("blob", "reference", "hold")
 
