@@ -66,7 +66,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.eval_episodes < 1:
             raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
         out = args.out or runs.default_out(cfg)
-        runs.check_launch(out, dist.num_processes, args.resume)
+        # a run that never completed a checkpoint starts fresh (runs.prepare_run_dir); every
+        # process decides alike, before the primary clears what that run left behind
+        resume = args.resume and runs.has_checkpoint(out)
+        runs.check_launch(out, dist.num_processes, resume)
     except ValueError as e:
         ap.error(str(e))
     try:
@@ -75,13 +78,13 @@ def main(argv: list[str] | None = None) -> int:
         devices = run_loop.mesh_devices(args.devices)
         parallel.check_divisible("--battles (n_battles)", cfg.env.sim.n_battles, len(devices))
         if distributed.is_primary():
-            runs.prepare_run_dir(out, config_to_dict(cfg), args.resume)
+            resume = runs.prepare_run_dir(out, config_to_dict(cfg), args.resume)
             runs.write_launch(out, dist.num_processes)
-        if args.resume and os.path.exists(os.path.join(out, "metrics.csv")):
+        if resume and os.path.exists(os.path.join(out, "metrics.csv")):
             runs.read_metrics(out)  # garbled rows stop the run here, before anything compiles
     except ValueError as e:
         ap.error(str(e))
-    opts = run_loop.RunOptions(resume=args.resume, target_win_rate=args.target_win_rate,
+    opts = run_loop.RunOptions(resume=resume, target_win_rate=args.target_win_rate,
                                eval_episodes=args.eval_episodes, gif=not args.no_gif, max_chunks=args.max_chunks)
     return run_loop.train_run(cfg, out, devices, opts)
 

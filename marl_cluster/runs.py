@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
+import sys
 
 
 # ---------------------------------------------------------------------- JSON files
@@ -123,14 +125,43 @@ def default_out(cfg) -> str:
     return os.path.join("runs", f"{e.sim.map}_{e.decomposition}_k{k}_{cfg.preset}_seed{cfg.seed}")
 
 
-def prepare_run_dir(out: str, cfg_dict: dict, resume: bool) -> None:
-    """Create the run directory with its config.json, refusing to mix two different runs in one. A
-    config.json written by an older version (a stored resolution, fields added since) is read back
-    through `train_config_from_dict` first, so such a run still resumes."""
+def has_checkpoint(out: str) -> bool:
+    """Whether the run directory `out` holds a complete latest checkpoint. orbax writes each one
+    under a temporary name and renames it to its step when it is complete, so a step-named
+    directory is a complete checkpoint and anything else is a write that never finished."""
+    d = os.path.join(out, "checkpoints", "latest")
+    return os.path.isdir(d) and any(n.isdigit() for n in os.listdir(d))
+
+
+# what a run writes as it trains; a run that never completed a checkpoint has nothing else worth
+# keeping, so a restart removes them (metrics rows with no checkpoint behind them included)
+RUN_PRODUCTS = ("checkpoints", "tb", "metrics.csv", "launch.json", "curves.png", "eval.json", "eval.gif")
+
+
+def prepare_run_dir(out: str, cfg_dict: dict, resume: bool) -> bool:
+    """Create the run directory with its config.json, refusing to mix two different runs in one;
+    True when the run resumes from a checkpoint. A config.json written by an older version (a
+    stored resolution, fields added since) is read back through `train_config_from_dict` first, so
+    such a run still resumes.
+
+    A directory that holds this run but no complete checkpoint (a run killed before its first save,
+    during its first compile) starts fresh, with or without `resume`, saying so in one line on
+    stderr: what it wrote is removed, so no metrics row outlives the checkpoint it would need."""
     from marl_cluster.config import config_to_dict, train_config_from_dict
 
-    claim_dir(out, "config.json", cfg_dict, resume, "run",
+    restart = os.path.exists(os.path.join(out, "config.json")) and not has_checkpoint(out)
+    claim_dir(out, "config.json", cfg_dict, resume or restart, "run",
               normalise=lambda held: config_to_dict(train_config_from_dict(held)))
+    if restart:
+        for name in RUN_PRODUCTS:
+            path = os.path.join(out, name)
+            if os.path.isdir(path):
+                shutil.rmtree(path)
+            elif os.path.exists(path):
+                os.remove(path)
+        print(f"{out} holds this run but no complete checkpoint (it stopped before its first): "
+              "starting it fresh", file=sys.stderr)
+    return resume and not restart
 
 
 def check_launch(out: str, processes: int, resume: bool) -> None:

@@ -184,16 +184,61 @@ def test_refuses_to_mix_runs_and_bad_input(full_run, tmp_path, capsys):
     ("launch.json", "[1, 2]", "launch.json must hold a JSON object"),
 ])
 def test_resume_over_a_garbled_run_file_is_one_line(full_run, tmp_path, capsys, name, text, message):
-    """--resume stops on a garbled file of the run directory, naming it, before anything compiles."""
+    """--resume stops on a garbled file of the run directory, naming it, before anything compiles
+    (the directory holds a complete checkpoint: without one the run would start fresh)."""
     out = tmp_path / "g"
-    out.mkdir()
-    shutil.copy(os.path.join(full_run, "config.json"), out / "config.json")
+    shutil.copytree(full_run, out)
     (out / name).write_text(text)
     with pytest.raises(SystemExit) as e:
         run.main(TINY + ["--out", str(out), "--resume"])
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_run_killed_before_its_first_checkpoint_starts_fresh(full_run, tmp_path, capsys):
+    """A directory holding this run's config.json, a metrics row and a checkpoint orbax never
+    finished (as a run killed during its first compile or first save leaves it): `--resume`
+    starts the run fresh, saying so in one line, and ends where an uninterrupted run does."""
+    out = tmp_path / "killed"
+    out.mkdir()
+    shutil.copy(os.path.join(full_run, "config.json"), out / "config.json")
+    with open(os.path.join(full_run, "metrics.csv")) as f:
+        (out / "metrics.csv").write_text("".join(f.readlines()[:2]))
+    (out / "checkpoints" / "latest" / "2.orbax-checkpoint-tmp-1").mkdir(parents=True)
+    assert run.main(TINY + ["--out", str(out), "--resume", "--no-gif"]) == 0
+    err = capsys.readouterr().err
+    assert "no complete checkpoint" in err and "starting it fresh" in err and "Traceback" not in err
+    assert rows_of(out / "metrics.csv") == rows_of(os.path.join(full_run, "metrics.csv"))
+    assert sorted(os.listdir(out / "checkpoints" / "latest")) == ["2", "4"]
+
+
+def test_prepare_run_dir_restarts_only_a_run_without_a_checkpoint(tmp_path, capsys):
+    """`runs.prepare_run_dir`: with no complete checkpoint the same run is claimed again with or
+    without resume (False: start fresh) and what it wrote is cleared; with one, a launch without
+    resume is refused and resume returns True; a different run is refused either way."""
+    from marl_cluster import runs
+    from marl_cluster.config import TrainConfig, config_to_dict
+
+    out = str(tmp_path / "r")
+    cfg = config_to_dict(TrainConfig())
+    assert runs.prepare_run_dir(out, cfg, resume=False) is False
+    with open(os.path.join(out, "metrics.csv"), "w") as f:
+        f.write("seed,update\n")
+    os.makedirs(os.path.join(out, "tb"))
+    for resume in (False, True):
+        assert runs.prepare_run_dir(out, cfg, resume=resume) is False
+        assert "starting it fresh" in capsys.readouterr().err
+        assert sorted(os.listdir(out)) == ["config.json"]
+    os.makedirs(os.path.join(out, "checkpoints", "latest", "6"))
+    assert runs.has_checkpoint(out)
+    with pytest.raises(ValueError, match="already holds this run"):
+        runs.prepare_run_dir(out, cfg, resume=False)
+    assert runs.prepare_run_dir(out, cfg, resume=True) is True
+    assert os.path.isdir(os.path.join(out, "checkpoints", "latest", "6"))
+    for resume in (False, True):
+        with pytest.raises(ValueError, match="holds a different run"):
+            runs.prepare_run_dir(out, config_to_dict(TrainConfig(lr=0.1)), resume=resume)
 
 
 def test_evaluate_a_saved_run_reproduces_eval_json(full_run, capsys):
