@@ -125,6 +125,29 @@ def default_out(cfg) -> str:
     return os.path.join("runs", f"{e.sim.map}_{e.decomposition}_k{k}_{cfg.preset}_seed{cfg.seed}")
 
 
+MIN_FREE_MB = 64  # a run's checkpoints (two latest, one best) of the fast preset take a few MiB
+
+
+def check_writable(out: str, min_free_mb: float = MIN_FREE_MB) -> None:
+    """A ValueError naming `out` and the reason unless a run can write there: a probe file is
+    created, written to disk and removed (so a read-only, unwritable or full disk is refused before
+    anything compiles, root or not), and the disk has `min_free_mb` free."""
+    probe = os.path.join(out, ".write_probe")
+    try:
+        os.makedirs(out, exist_ok=True)
+        with open(probe, "wb") as f:
+            f.write(bytes(4096))
+            f.flush()
+            os.fsync(f.fileno())
+        os.remove(probe)
+    except OSError as e:
+        raise ValueError(f"cannot write the run directory {out}: {e.strerror or e}") from None
+    free = shutil.disk_usage(out).free / 2**20
+    if free < min_free_mb:
+        raise ValueError(f"the disk of the run directory {out} has {free:.0f} MiB free; a run needs at "
+                         f"least {min_free_mb:.0f} MiB for its checkpoints")
+
+
 def has_checkpoint(out: str) -> bool:
     """Whether the run directory `out` holds a complete latest checkpoint. orbax writes each one
     under a temporary name and renames it to its step when it is complete, so a step-named
