@@ -16,11 +16,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 
 from marl_cluster import cli, run_loop, runs
 
 
 def main(argv: list[str] | None = None) -> int:
+    launched = time.time()  # before jax is imported: eval.json's launch_to_train_end_s counts from here
     from marl_cluster import parallel
 
     parallel.use_host_devices()
@@ -48,6 +50,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override any config field")
     ap.add_argument("--target-win-rate", type=float, default=0.9,
                     help="stop early once every seed's win rate over a chunk reaches this (>1: never)")
+    ap.add_argument("--stop-check-episodes", type=int, default=0,
+                    help="before stopping early, every seed's mode must reach --target-win-rate too over this "
+                         "many evaluation battles (500 shares the final evaluation's compile; 0, the default: "
+                         "judge by the training win rate alone)")
     ap.add_argument("--eval-episodes", type=int, default=1000)
     ap.add_argument("--no-gif", action="store_true")
     ap.add_argument("--max-chunks", type=int, default=None,
@@ -65,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
                                 args.seeds, args.total_steps, args.updates_per_chunk, args.set)
         if args.eval_episodes < 1:
             raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+        if args.stop_check_episodes < 0:
+            raise ValueError(f"--stop-check-episodes must be >= 0, got {args.stop_check_episodes}")
         out = args.out or runs.default_out(cfg)
         # a run that never completed a checkpoint starts fresh (runs.prepare_run_dir); every
         # process decides alike, before the primary clears what that run left behind
@@ -78,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         devices = run_loop.mesh_devices(args.devices)
         parallel.check_divisible("--battles (n_battles)", cfg.env.sim.n_battles, len(devices))
         if distributed.is_primary():
+            runs.check_writable(out)
             resume = runs.prepare_run_dir(out, config_to_dict(cfg), args.resume)
             runs.write_launch(out, dist.num_processes)
         if resume and os.path.exists(os.path.join(out, "metrics.csv")):
@@ -85,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         ap.error(str(e))
     opts = run_loop.RunOptions(resume=resume, target_win_rate=args.target_win_rate,
-                               eval_episodes=args.eval_episodes, gif=not args.no_gif, max_chunks=args.max_chunks)
+                               eval_episodes=args.eval_episodes, gif=not args.no_gif, max_chunks=args.max_chunks,
+                               stop_check_episodes=args.stop_check_episodes, launched_at=launched)
     return run_loop.train_run(cfg, out, devices, opts)
 
 

@@ -294,15 +294,20 @@ def seed_variables(state, seed_index: int = 0) -> dict:
     return variables if variables["batch_stats"] else {"params": variables["params"]}
 
 
-def evaluate_policy(trainer, state, cfg, episodes: int, deterministic: bool = True, seed_index: int = 0) -> dict:
+def evaluate_policy(trainer, state, cfg, episodes: int, deterministic: bool = True, seed_index: int = 0,
+                    battles: int | None = None) -> dict:
     """One seed's policy (`seed_index` of the train state's seeds) over `episodes` battles from the
     usual spawn, by the mode of its action distribution (`deterministic`) or sampling as in
     training; the summary dict. The battles depend on `cfg.seed` only, so every seed, mode and
-    checkpoint of a run meets the same ones."""
+    checkpoint of a run meets the same ones; `battles` (an int) draws another set instead, as the
+    stop rule's checks do so that the final evaluation is not of battles a stop was chosen on."""
     variables = seed_variables(state, seed_index)
     batch = min(episodes, 500)
     play = _player(trainer, batch, deterministic)
-    r = play_in_batches(lambda key: play(variables, key), episodes, batch, jax.random.PRNGKey(10_000 + cfg.seed))
+    key = jax.random.PRNGKey(10_000 + cfg.seed)
+    if battles is not None:
+        key = jax.random.fold_in(key, battles + 1)
+    r = play_in_batches(lambda key: play(variables, key), episodes, batch, key)
     return {"map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": trainer.env.n_groups,
             "seed_index": seed_index, "actions": "mode" if deterministic else "sampled",
             **summarize(r["outcome"], r["allies_alive"], r["return"])}

@@ -2,8 +2,9 @@
 and the final evaluation. `experiments.run` is its command line; a script can call `train_run`.
 
 Between chunks the host writes the metrics, saves the latest checkpoint (and the best, by the
-100-episode training win rate), stops on a NaN in the parameters (keeping the last good
-checkpoint) or once every seed is solved, and finally writes curves.png, eval.json and eval.gif.
+100-episode training win rate), stops on a NaN in the parameters or on a file it cannot write (a
+full disk; keeping the last good checkpoint either way) or once every seed is solved, and finally
+writes curves.png, eval.json and eval.gif.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import json
 import os
 import sys
 import time
+
+import numpy as np
 
 from marl_cluster import cli, runs
 
@@ -26,6 +29,17 @@ class RunOptions:
     eval_episodes: int = 1000
     gif: bool = True
     max_chunks: int | None = None  # stop after this many chunks of this invocation (continue with resume)
+    # before stopping as solved, every seed's policy by the mode of its actions must also reach
+    # target_win_rate over this many evaluation battles from the usual spawn (the training win rate
+    # is the sampled policy's, partly from the spawn curriculum's easier starts, and a policy
+    # stopped on it alone can win far less by its mode: 53 % against 89 % sampled on defense).
+    # 500 shares the final evaluation's compiled player; 0 (today's default, until measured)
+    # judges by the training win rate alone. A multi-process run judges by the training win rate
+    # (process 0 evaluates alone).
+    stop_check_episodes: int = 0
+    # time.time() when this invocation started (experiments.run sets it before importing jax), so
+    # eval.json can say how long launch to the end of training took, compiles included
+    launched_at: float | None = None
 
 
 def mesh_devices(per_process: int | None) -> list:
@@ -58,9 +72,20 @@ def _replay_window(window, out: str, start_update: int) -> float:
     return best
 
 
+def _mode_win_rates(trainer, state, cfg, episodes: int) -> list[float]:
+    """Every seed's win rate by the mode of its actions over `episodes` battles from the usual
+    spawn, drawn afresh for each update (never the final evaluation's), so a resumed run checks
+    the same battles."""
+    from marl_cluster import evaluation
+
+    update = int(np.max(np.asarray(state.update)))
+    return [evaluation.evaluate_policy(trainer, state, cfg, episodes, True, s, battles=update)["win_rate"]
+            for s in range(cfg.n_seeds)]
+
+
 def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> int:
     """Train `cfg` into the (already claimed) run directory `out` over `devices`; 0 on success, 1
-    after a NaN stop, 2 when there is nothing to resume."""
+    after a NaN stop, 2 when there is nothing to resume or the run's files could not be written."""
     import jax
     import numpy as np
     from tqdm import tqdm
@@ -92,6 +117,7 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
     bar = tqdm(total=cfg.n_chunks * steps_per_chunk, initial=done_chunks * steps_per_chunk, unit="step",
                unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map, disable=not primary)
     t0 = time.perf_counter()
+    stop_checks = []  # the mode evaluations a solved-looking chunk triggered (RunOptions.stop_check_episodes)
     status = "budget spent" if opts.max_chunks is None else "paused"
     last = cfg.n_chunks if opts.max_chunks is None else min(cfg.n_chunks, done_chunks + opts.max_chunks)
     for c in range(done_chunks, last):
@@ -110,9 +136,6 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
         update = (c + 1) * per_chunk
         sps = steps_per_chunk * cfg.n_seeds / (time.perf_counter() - tc)
         rows = metrics.chunk_rows(m, update, update * cfg.steps_per_update, time.perf_counter() - t0, sps)
-        if primary:
-            csv.write(rows)
-            tb.write(rows)
         window.add(rows)
         mean_win = window.mean()
         # the first checkpoint is also the first "best", until every seed has 100 episodes to be
@@ -120,14 +143,41 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
         measured = bool(window.full().all())
         is_best = (measured and mean_win > best) or ckpt.best.latest_step() is None
         best = max(best, mean_win) if measured else best
-        ckpt.save(update, state, best=bool(is_best))
+        try:
+            if primary:
+                csv.write(rows)
+                tb.write(rows)
+            ckpt.save(update, state, best=bool(is_best))
+        except OSError as e:
+            # a full disk or a directory gone read-only: stop here, keeping the last good
+            # checkpoint (orbax renames a checkpoint into place only once it is complete); a metrics
+            # row already written is dropped by the resume, which goes back to that checkpoint
+            disk_error = (f"could not write the run's files at update {update} ({e.strerror or e}); stopped, "
+                          f"the last good checkpoint is kept (update {ckpt.latest_step()}); free space and --resume")
+            status = "disk"
+            break
         bar.update(steps_per_chunk)
         rets = [r["mean_return"] for r in rows if np.isfinite(r["mean_return"])]
         bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
         if measured and window.rates().min() >= opts.target_win_rate:
+            if opts.stop_check_episodes and jax.process_count() == 1:
+                rates = _mode_win_rates(trainer, state, cfg, opts.stop_check_episodes)
+                stop_checks.append({"update": update, "mode_win_rates": rates})
+                if min(rates) < opts.target_win_rate:
+                    bar.write(f"update {update}: the training win rate reached {opts.target_win_rate} but the "
+                              f"mode wins {', '.join(f'{r:.2f}' for r in rates)} of {opts.stop_check_episodes} "
+                              "evaluation battles; training on")
+                    continue
             status = "solved"
             break
     bar.close()
+    t_trained = time.time()
+    if status == "disk":
+        try:
+            ckpt.close()
+        except OSError:
+            pass  # the write that failed may fail again as orbax finishes
+        return cli.fail(disk_error)  # after the progress bar's last line, so it is the last line
     ckpt.close()
     if not primary:
         return 1 if status == "nan" else 0
@@ -142,7 +192,11 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
     if opts.gif:
         evaluation.save_policy_gif(trainer, state, cfg, os.path.join(out, "eval.gif"))
     summary["stopped"] = status
+    if stop_checks:
+        summary["stop_checks"] = stop_checks
     summary["train_wall_s"] = time.perf_counter() - t0
+    if opts.launched_at is not None:
+        summary["launch_to_train_end_s"] = t_trained - opts.launched_at
     runs.write_json(os.path.join(out, "eval.json"), summary)
     print(json.dumps(summary))
     return 1 if status == "nan" else 0

@@ -14,6 +14,22 @@ import os
 TARGET = 0.8  # the win rate whose first crossing the summary times
 
 
+def first_crossing(rows: list[dict]):
+    """One seed's rows from `metrics.over_last_episodes`: (its last window win rate, the first row
+    whose window win rate reaches TARGET over a full window or None, the episodes finished up to
+    and including that row or NaN). A full window is needed: before 100 episodes a seed can read
+    1.00 off three."""
+    import numpy as np
+
+    mine = sorted(rows, key=lambda r: r["env_steps"])
+    # episodes finished up to and including each chunk: the paper counts convergence in episodes
+    done = np.cumsum([float(r["episodes"]) for r in mine])
+    rated = [(r, n) for r, n in zip(mine, done) if np.isfinite(r["win_rate"])]
+    final = rated[-1][0]["win_rate"] if rated else float("nan")
+    hit, n = next(((r, n) for r, n in rated if r["win_rate"] >= TARGET and r["window_full"]), (None, float("nan")))
+    return final, hit, float(n)
+
+
 def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | None) -> dict:
     """One summary row from a configuration's metric rows (all seeds), its sweep_run.json
     (`run_info`: groups, wall_s, peak_rss_mb) and its eval.json (or None)."""
@@ -25,14 +41,8 @@ def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | 
     seeds = sorted({int(r["seed"]) for r in rows})
     finals, reach_steps, reach_wall, reach_episodes = [], [], [], []
     for s in seeds:
-        mine = sorted((r for r in rows if int(r["seed"]) == s), key=lambda r: r["env_steps"])
-        # episodes finished up to and including each chunk: the paper counts convergence in episodes
-        done = np.cumsum([float(r["episodes"]) for r in mine])
-        rated = [(r, n) for r, n in zip(mine, done) if np.isfinite(r["win_rate"])]
-        finals.append(rated[-1][0]["win_rate"] if rated else float("nan"))
-        # reaching 80 % needs a full window: before 100 episodes a seed can read 1.00 off three
-        hit, n = next(((r, n) for r, n in rated if r["win_rate"] >= TARGET and r["window_full"]),
-                      (None, float("nan")))
+        final, hit, n = first_crossing([r for r in rows if int(r["seed"]) == s])
+        finals.append(final)
         reach_steps.append(hit["env_steps"] if hit else float("nan"))
         reach_wall.append(hit["wall_s"] if hit else float("nan"))
         reach_episodes.append(n)
@@ -210,3 +220,55 @@ def plot_vs_k(summary: list[dict], scripted: dict | None, path: str, map_name: s
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------------- single runs (acceptance)
+def run_row(run_dir: str) -> dict:
+    """One finished `experiments.run` directory (one seed) as a row of the acceptance table: its map
+    and seed, decisions, episodes and wall-clock to the first 80 % training window, how it stopped,
+    launch to the end of training, and its evaluation by the mode and sampled (eval.json)."""
+    from marl_cluster.metrics import over_last_episodes
+    from marl_cluster.runs import load_config, read_json, read_metrics
+
+    cfg = load_config(run_dir)
+    if cfg.n_seeds != 1:
+        raise ValueError(f"{run_dir} trained {cfg.n_seeds} seeds at once; the acceptance table takes one per run")
+    rows = over_last_episodes(read_metrics(run_dir))
+    ev = read_json(os.path.join(run_dir, "eval.json"))
+    _, hit, episodes = first_crossing(rows)
+    launch = ev.get("launch_to_train_end_s", float("nan"))
+    # the time before the first chunk (imports, compiles) is launch minus the chunks' own clock
+    before = launch - max(r["wall_s"] for r in rows) if rows else float("nan")
+    return {
+        "run": os.path.basename(os.path.normpath(run_dir)), "map": cfg.env.sim.map, "seed": cfg.seed,
+        "decisions": int(max(r["env_steps"] for r in rows)), "stopped": ev.get("stopped", "?"),
+        "decisions_to_80": hit["env_steps"] if hit else float("nan"), "episodes_to_80": episodes,
+        "wall_to_80_s": hit["wall_s"] + before if hit else float("nan"), "launch_to_train_end_s": launch,
+        "mode": ev["win_rate"], "mode_ci95": ev["win_rate_ci95"], "sampled": ev["sampled"]["win_rate"],
+        "episodes": ev["episodes"],
+    }
+
+
+def acceptance_table(run_rows: list[dict]) -> str:
+    """The acceptance rows as a markdown table, with each map's medians under it."""
+    import numpy as np
+
+    head = ("| run | map | seed | decisions | stopped | decisions to 80 % | episodes to 80 % | "
+            "launch to 80 % | launch to end of training | evaluation, mode (95 % interval) | sampled |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = [
+        f"| {r['run']} | {r['map']} | {r['seed']} | {r['decisions']:,} | {r['stopped']} | "
+        f"{_fmt(float(r['decisions_to_80']), ',.0f')} | {_fmt(r['episodes_to_80'], ',.0f')} | "
+        f"{_fmt(r['wall_to_80_s'], '.0f')} s | {_fmt(r['launch_to_train_end_s'], '.0f')} s | "
+        f"{r['mode']:.3f} ({r['mode_ci95'][0]:.3f}–{r['mode_ci95'][1]:.3f}) | {r['sampled']:.3f} |"
+        for r in run_rows
+    ]
+    text = head + "\n".join(lines) + "\n"
+    for m in sorted({r["map"] for r in run_rows}):
+        mine = [r for r in run_rows if r["map"] == m]
+        wins = sum(r["mode"] >= 0.9 for r in mine)
+        launch = np.array([r["launch_to_train_end_s"] for r in mine], float)
+        median = float(np.nanmedian(launch)) if np.isfinite(launch).any() else float("nan")
+        text += (f"\n{m}: {wins} of {len(mine)} seeds win >= 90 % by the mode; median launch to the end of "
+                 f"training {_fmt(median, '.0f')} s.")
+    return text + "\n"

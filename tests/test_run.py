@@ -72,6 +72,11 @@ def test_cli_writes_every_artefact(full_run):
     rows = rows_of(os.path.join(full_run, "metrics.csv"))
     assert [int(r["update"]) for r in rows] == [2, 4]
     assert [int(r["env_steps"]) for r in rows] == [64, 128]
+    # launch to the end of training: the compiles and both chunks, so more than the chunks' own time
+    ev = read_eval(full_run)
+    with open(os.path.join(full_run, "metrics.csv"), newline="") as f:
+        chunks_s = float(list(csv.DictReader(f))[-1]["wall_s"])
+    assert chunks_s < ev["launch_to_train_end_s"] < 600
 
 
 def test_eval_json_counts_agree_with_its_episodes(full_run):
@@ -213,6 +218,56 @@ def test_a_run_killed_before_its_first_checkpoint_starts_fresh(full_run, tmp_pat
     assert sorted(os.listdir(out / "checkpoints" / "latest")) == ["2", "4"]
 
 
+def test_a_full_disk_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, capsys, monkeypatch):
+    """Fault injection that works as root: the second checkpoint's write raises ENOSPC. The run
+    stops with one line naming the update and the reason, exits 2 without evaluating, and the
+    first checkpoint (update 2) is the complete one left."""
+    import errno
+
+    from marl_cluster.checkpoint import RunCheckpoints
+
+    real = RunCheckpoints.save
+
+    def save(self, step, state, best=False):
+        if step > 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(self, step, state, best)
+
+    monkeypatch.setattr(RunCheckpoints, "save", save)
+    out = tmp_path / "full_disk"
+    assert run.main(TINY + ["--out", str(out), "--no-gif"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: could not write the run's files at update 4")
+    assert "No space left on device" in err[-1] and "last good checkpoint is kept (update 2)" in err[-1]
+    assert sorted(os.listdir(out / "checkpoints" / "latest")) == ["2"]
+    assert not (out / "eval.json").exists()
+
+
+@pytest.mark.parametrize("code", ["EACCES", "ENOSPC", "EROFS"])
+def test_an_unwritable_run_directory_is_refused_before_anything_compiles(tmp_path, capsys, monkeypatch, code):
+    """The probe write of `runs.check_writable` fails (patched, so it works as root): one line
+    naming the directory and the reason, exit 2, and nothing of the run is written."""
+    import builtins
+    import errno
+
+    real_open = builtins.open
+    out = tmp_path / "ro"
+
+    def refusing_open(path, *a, **k):
+        if str(path).startswith(str(out)):
+            raise OSError(getattr(errno, code), os.strerror(getattr(errno, code)))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", refusing_open)
+    with pytest.raises(SystemExit) as e:
+        run.main(TINY + ["--out", str(out)])
+    monkeypatch.undo()
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert f"cannot write the run directory {out}" in err[-1] and os.strerror(getattr(errno, code)) in err[-1]
+    assert not (out / "config.json").exists()
+
+
 def test_prepare_run_dir_restarts_only_a_run_without_a_checkpoint(tmp_path, capsys):
     """`runs.prepare_run_dir`: with no complete checkpoint the same run is claimed again with or
     without resume (False: start fresh) and what it wrote is cleared; with one, a launch without
@@ -268,3 +323,54 @@ def test_every_seed_is_evaluated(tmp_path, capsys):
     with pytest.raises(SystemExit):
         evaluate.main([out, "--run-seed", "2"])
     assert "--run-seed 2 is out of range: the run has 2 seed(s)" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_run_stops_as_solved_only_once_the_mode_wins_too(tmp_path, monkeypatch):
+    """--stop-check-episodes: a chunk whose training win rate passes the target triggers a mode
+    evaluation, and the run goes on while the mode falls short. On skirmish an untrained policy
+    already wins most training episodes (attack_move), so the window passes as soon as it is full;
+    the mode's win rates are patched (0.0, then 1.0) to drive the rule: the first check trains on,
+    the second stops, and eval.json records both."""
+    from marl_cluster import run_loop
+
+    calls = []
+
+    def mode_win_rates(trainer, state, cfg, episodes):
+        calls.append(int(state.update[0]))
+        return [0.0] if len(calls) == 1 else [1.0]
+
+    monkeypatch.setattr(run_loop, "_mode_win_rates", mode_win_rates)
+    out = tmp_path / "checked"
+    argv = ["skirmish", "--preset", "smoke", "--battles", "64", "--total-steps", str(64 * 16 * 6),
+            "--updates-per-chunk", "2", "--set", "n_steps=8", "--set", "n_minibatches=2", "--eval-episodes", "8",
+            "--target-win-rate", "0.5", "--stop-check-episodes", "8", "--no-gif", "--out", str(out)]
+    assert run.main(argv) == 0
+    ev = read_eval(out)
+    assert ev["stopped"] == "solved" and len(calls) == 2 and calls[1] == calls[0] + 2
+    assert ev["stop_checks"] == [{"update": calls[0], "mode_win_rates": [0.0]},
+                                 {"update": calls[1], "mode_win_rates": [1.0]}]
+    assert ev["update"] == calls[1]
+
+
+def test_the_acceptance_table_reads_a_finished_run(full_run, tmp_path, capsys):
+    """experiments.acceptance: one row per run from its config, metrics and eval.json (this tiny
+    run never reaches 80 %, so its to-80 % columns are empty), and a directory that holds no run
+    is refused in one line."""
+    from experiments import acceptance
+    from marl_cluster import summaries
+
+    row = summaries.run_row(full_run)
+    ev = read_eval(full_run)
+    assert (row["map"], row["seed"], row["decisions"], row["stopped"]) == ("hill", 0, 128, ev["stopped"])
+    assert row["mode"] == ev["win_rate"] and row["sampled"] == ev["sampled"]["win_rate"]
+    assert row["launch_to_train_end_s"] == ev["launch_to_train_end_s"]
+    assert np.isnan(row["decisions_to_80"]) and np.isnan(row["wall_to_80_s"])
+    out = tmp_path / "table.md"
+    assert acceptance.main([full_run, "--out", str(out)]) == 0
+    text = out.read_text()
+    assert text == capsys.readouterr().out and "| full | hill | 0 | 128 |" in text
+    assert "hill: 0 of 1 seeds win >= 90 % by the mode" in text
+    assert acceptance.main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds no run" in err[0]
