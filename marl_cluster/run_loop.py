@@ -15,8 +15,6 @@ import os
 import sys
 import time
 
-import numpy as np
-
 from marl_cluster import cli, runs
 
 
@@ -72,13 +70,12 @@ def _replay_window(window, out: str, start_update: int) -> float:
     return best
 
 
-def _mode_win_rates(trainer, state, cfg, episodes: int) -> list[float]:
+def _mode_win_rates(trainer, state, cfg, episodes: int, update: int) -> list[float]:
     """Every seed's win rate by the mode of its actions over `episodes` battles from the usual
-    spawn, drawn afresh for each update (never the final evaluation's), so a resumed run checks
+    spawn, drawn afresh for each `update` (never the final evaluation's), so a resumed run checks
     the same battles."""
     from marl_cluster import evaluation
 
-    update = int(np.max(np.asarray(state.update)))
     return [evaluation.evaluate_policy(trainer, state, cfg, episodes, True, s, battles=update)["win_rate"]
             for s in range(cfg.n_seeds)]
 
@@ -161,7 +158,7 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
         bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
         if measured and window.rates().min() >= opts.target_win_rate:
             if opts.stop_check_episodes and jax.process_count() == 1:
-                rates = _mode_win_rates(trainer, state, cfg, opts.stop_check_episodes)
+                rates = _mode_win_rates(trainer, state, cfg, opts.stop_check_episodes, update)
                 stop_checks.append({"update": update, "mode_win_rates": rates})
                 if min(rates) < opts.target_win_rate:
                     bar.write(f"update {update}: the training win rate reached {opts.target_win_rate} but the "

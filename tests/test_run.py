@@ -336,8 +336,9 @@ def test_a_run_stops_as_solved_only_once_the_mode_wins_too(tmp_path, monkeypatch
 
     calls = []
 
-    def mode_win_rates(trainer, state, cfg, episodes):
-        calls.append(int(state.update[0]))
+    def mode_win_rates(trainer, state, cfg, episodes, update):
+        assert update == int(state.update[0])
+        calls.append(update)
         return [0.0] if len(calls) == 1 else [1.0]
 
     monkeypatch.setattr(run_loop, "_mode_win_rates", mode_win_rates)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from marl_cluster.sim.maps import DEFENSE_EXIT, DEFENSE_GAP_X, DEFENSE_WAIT_S, DEFENSE_WALL_Y, Scenario
+from marl_cluster.sim.maps import DEFENSE_EXITS, DEFENSE_WAIT_S, DEFENSE_WALL_Y, Scenario
 from marl_cluster.sim.scripted import hill_lanes
 
 
@@ -110,7 +110,7 @@ def defense_groups(groups, battle, scenario: Scenario, action_scale: float) -> j
 
     Each decision the living groups are split between the lanes in proportion to the living
     enemies in each (`_left_by_share`: whole groups, leftmost first). A lane's groups wait
-    `DEFENSE_EXIT` cells below its gap (`sim.maps.DEFENSE_GAP_X`) while any of its enemies is still
+    at its gap's exit (`sim.maps.DEFENSE_EXITS`) while any of its enemies is still
     beyond the wall (for the first `DEFENSE_WAIT_S` seconds at most), so the enemy comes through the
     gap a few at a time into all of their fire; then they attack-move at the lane's enemies; a lane
     without living enemies sends its groups to the other. K-means on one block makes near-equal
@@ -118,7 +118,7 @@ def defense_groups(groups, battle, scenario: Scenario, action_scale: float) -> j
     """
     na = scenario.n_allies
     lanes, n, centroid = _defense_lanes(battle, scenario)
-    exits = jnp.asarray([[x, DEFENSE_WALL_Y - DEFENSE_EXIT] for x in DEFENSE_GAP_X], jnp.float32)
+    exits = jnp.asarray(DEFENSE_EXITS, jnp.float32)
     beyond = (lanes & (battle.pos[na:, 1] > DEFENSE_WALL_Y)[None, :]).sum(1)  # [2] not yet through
     wait = (beyond > 0) & (battle.tick * scenario.params.dt < DEFENSE_WAIT_S)
     goal = jnp.where(wait[:, None], exits, centroid)

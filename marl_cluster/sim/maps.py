@@ -118,6 +118,7 @@ DEFENSE_DIVIDER = (27.0, 27.0, 37.0, 64.0)  # the wall between the lanes (x0, y0
 # the enemies still above the wall (which would chase them straight into it and stick there),
 # for at most DEFENSE_WAIT_S seconds (after that, an enemy still above the wall is stuck on it)
 DEFENSE_EXIT = 8.0
+DEFENSE_EXITS = tuple((x, DEFENSE_WALL_Y - DEFENSE_EXIT) for x in DEFENSE_GAP_X)  # (left, right) (x, y)
 DEFENSE_WAIT_S = 30.0
 
 

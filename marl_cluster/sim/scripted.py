@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import jax.numpy as jnp
 
-from marl_cluster.sim.maps import DEFENSE_EXIT, DEFENSE_GAP_X, DEFENSE_WAIT_S, DEFENSE_WALL_Y, Scenario
+from marl_cluster.sim.maps import DEFENSE_EXITS, DEFENSE_WAIT_S, DEFENSE_WALL_Y, Scenario
 from marl_cluster.sim.types import ATTACK_MOVE, HOLD, MOVE, BattleState, Orders
 
 Controller = Callable[[BattleState, Scenario], Orders]  # returns orders for the allies only, [A]
@@ -129,10 +129,8 @@ def defense_reference(state: BattleState, scenario: Scenario) -> Orders:
     go_left = rank < n_left
     everyone = _centroid(epos, ealive, apos.mean(0))
     beyond = (epos[:, 1] > DEFENSE_WALL_Y) & (state.tick * p.dt < DEFENSE_WAIT_S)
-    goals = []
-    for lane, x in ((left, DEFENSE_GAP_X[0]), (right, DEFENSE_GAP_X[1])):
-        exit_ = jnp.asarray([x, DEFENSE_WALL_Y - DEFENSE_EXIT], jnp.float32)
-        goals.append(jnp.where(jnp.any(lane & beyond), exit_, _centroid(epos, lane, everyone)))
+    goals = [jnp.where(jnp.any(lane & beyond), jnp.asarray(exit_, jnp.float32), _centroid(epos, lane, everyone))
+             for lane, exit_ in zip((left, right), DEFENSE_EXITS)]
     return _attack(jnp.where(go_left[:, None], goals[0][None, :], goals[1][None, :]))
 
 
