@@ -20,19 +20,26 @@ class RunCheckpoints:
         self._ocp = ocp
         root = os.path.abspath(os.path.join(run_dir, "checkpoints"))
         opts = ocp.CheckpointManagerOptions(max_to_keep=2, create=True)
-        self.latest = ocp.CheckpointManager(os.path.join(root, "latest"), options=opts)
+        # the handler named up front lets `item_metadata` read a step's array shapes before a restore
+        self.latest = ocp.CheckpointManager(os.path.join(root, "latest"), options=opts,
+                                            item_handlers=ocp.StandardCheckpointHandler())
         self.best = ocp.CheckpointManager(
-            os.path.join(root, "best"), options=ocp.CheckpointManagerOptions(max_to_keep=1, create=True)
+            os.path.join(root, "best"), options=ocp.CheckpointManagerOptions(max_to_keep=1, create=True),
+            item_handlers=ocp.StandardCheckpointHandler(),
         )
 
     def save(self, step: int, state, best: bool = False) -> None:
-        """Save `state` (a pytree) as latest at `step` (and as best); waits until it is on disk."""
-        args = self._ocp.args.StandardSave(state)
-        self.latest.save(step, args=args, force=True)
-        self.latest.wait_until_finished()
-        if best:
+        """Save `state` (a pytree) as latest at `step` (and first as best); waits until it is on disk.
+
+        The best is written first so that a process killed between the two writes resumes from the
+        previous latest and redoes this step, saving the same best again, rather than resuming past
+        a best it never wrote. A best already complete at `step` is that same state (resumes are
+        exact), so it is kept rather than written twice."""
+        if best and self.best.latest_step() != step:
             self.best.save(step, args=self._ocp.args.StandardSave(state), force=True)
             self.best.wait_until_finished()
+        self.latest.save(step, args=self._ocp.args.StandardSave(state), force=True)
+        self.latest.wait_until_finished()
 
     def latest_step(self) -> int | None:
         return self.latest.latest_step()
@@ -51,6 +58,7 @@ class RunCheckpoints:
         step = manager.latest_step()
         if step is None:
             raise FileNotFoundError(f"no checkpoint under {manager.directory}")
+        _check_shapes(manager, step, like)
         abstract = jax.tree_util.tree_map(
             lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=getattr(a, "sharding", None))
             if hasattr(a, "shape") else a,
@@ -67,3 +75,42 @@ class RunCheckpoints:
     def close(self) -> None:
         self.latest.close()
         self.best.close()
+
+
+def _flat_shapes(tree) -> dict[str, tuple]:
+    """{"params/Dense_0/kernel": shape, ...} for every array leaf of `tree` (a train state, or the
+    tree of orbax's ArrayMetadata), keyed by path so that a dataclass and a dict of the same state
+    line up."""
+    out = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        if hasattr(leaf, "shape"):
+            name = "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path)
+            out[name] = tuple(leaf.shape)
+    return out
+
+
+def _check_shapes(manager, step: int, like) -> None:
+    """A ValueError naming the arrays whose shapes differ between checkpoint `step` and `like` (the
+    state this config builds), instead of orbax's or flax's traceback on the first of them."""
+    try:
+        meta = manager.item_metadata(step)
+    except Exception:  # unreadable metadata: the restore itself reports the broken file
+        return
+    saved = _flat_shapes(getattr(meta, "tree", meta))
+    asked = _flat_shapes(like)
+    differ = [(k, saved[k], asked[k]) for k in asked if k in saved and saved[k] != asked[k]]
+    missing = sorted(set(asked) ^ set(saved))
+    if not differ and not missing:
+        return
+    parts = [f"{k} is {_shape(a)} in the checkpoint and {_shape(b)} in this config" for k, a, b in differ[:3]]
+    if len(differ) > 3:
+        parts.append(f"{len(differ) - 3} more arrays differ")
+    if missing:
+        parts.append(f"{len(missing)} arrays are in only one of them (e.g. {missing[0]})")
+    raise ValueError(f"checkpoint {manager.directory}/{step} was saved by a run of another shape: "
+                     + "; ".join(parts) + " (this config sizes the network or the state differently: groups, army "
+                     "size, battles or image resolution)")
+
+
+def _shape(shape: tuple) -> str:
+    return "(" + ", ".join(str(n) for n in shape) + ")"

@@ -100,7 +100,7 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
     if opts.resume:
         try:
             start_update, state = ckpt.restore_latest(state)
-        except (FileNotFoundError, RuntimeError) as e:
+        except (FileNotFoundError, RuntimeError, ValueError) as e:
             return cli.fail(e)
     if primary:
         csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if opts.resume else None)

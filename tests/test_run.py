@@ -14,6 +14,7 @@ import pytest
 
 from experiments import evaluate, run
 from marl_cluster import evaluation
+from tests.kill_worker import PHASES
 
 # 8 battles x 2 updates of 4 decisions per chunk, 2 chunks. 8 battles cannot finish the 100
 # episodes a seed needs before its win rate may judge a checkpoint (metrics.WinWindow) in 16
@@ -375,3 +376,132 @@ def test_the_acceptance_table_reads_a_finished_run(full_run, tmp_path, capsys):
     assert acceptance.main([str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "holds no run" in err[0]
+
+
+# ---- SIGKILL at any moment (tests/kill_worker.py kills its own process at a chosen point)
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+KILL_WORKER = os.path.join(ROOT, "tests", "kill_worker.py")
+
+
+def _worker(args, out, kill=None, resume=False):
+    """One run invocation in its own process, SIGKILLed at `kill` = (save, phase) if given; its exit
+    status (-9 when killed) and output."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("KILL_AT", None)
+    if kill is not None:
+        env["KILL_AT"] = f"{kill[0]}:{kill[1]}"
+    cmd = [sys.executable, KILL_WORKER, *args, "--out", out, "--no-gif"] + (["--resume"] if resume else [])
+    p = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    return p.returncode, p.stdout + p.stderr
+
+
+def _saved_update(out) -> int:
+    """The update of the run's latest complete checkpoint (0 if none)."""
+    d = os.path.join(out, "checkpoints", "latest")
+    steps = [int(n) for n in os.listdir(d) if n.isdigit()] if os.path.isdir(d) else []
+    return max(steps, default=0)
+
+
+def _assert_same_run(got, want):
+    """Bit-equal latest and best parameters, row-equal metrics (timing aside), equal evaluations."""
+    import jax
+
+    from marl_cluster import runs
+
+    for which in ("latest", "best"):
+        _, _, a, step_a = runs.load_run(got, which)
+        _, _, b, step_b = runs.load_run(want, which)
+        assert step_a == step_b, which
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert rows_of(os.path.join(got, "metrics.csv")) == rows_of(os.path.join(want, "metrics.csv"))
+    timing = ("train_wall_s", "launch_to_train_end_s")
+    assert ({k: v for k, v in read_eval(got).items() if k not in timing}
+            == {k: v for k, v in read_eval(want).items() if k not in timing})
+
+
+def _kill_and_resume(args, out, n_chunks, per_chunk, kills, seed):
+    """Launch the run, then SIGKILL it `kills` times at points drawn from a seeded generator, resuming
+    after each, and let the last invocation finish. A kill point is this invocation's first or second
+    checkpoint save and a phase of it (kill_worker.PHASES), so the run advances 0-2 chunks per kill.
+    Returns the kill points, in order."""
+    rng = np.random.default_rng(seed)
+    points = []
+    for i in range(kills):
+        left = n_chunks - _saved_update(out) // per_chunk
+        if left == 0:
+            break
+        point = (int(rng.integers(1, min(left, 2) + 1)), str(rng.choice(PHASES)))
+        rc, log = _worker(args, out, kill=point, resume=i > 0)
+        assert rc == -9, f"kill {i} at {point} did not happen (exit {rc}):\n{log[-2000:]}"
+        points.append(point)
+    rc, log = _worker(args, out, resume=True)
+    assert rc == 0 and "Traceback" not in log, log[-3000:]
+    return points
+
+
+@pytest.mark.parametrize("field,value", [("resolution", 32), ("k", 3)])
+def test_a_checkpoint_of_another_shape_is_one_sentence(full_run, tmp_path, capsys, field, value):
+    """A run directory whose config.json no longer matches its checkpoints' shapes (edited, or a
+    checkpoint copied from another run): evaluating and resuming it name the arrays that differ and
+    their two shapes in one line, with no traceback from orbax or flax."""
+    out = tmp_path / "edited"
+    shutil.copytree(full_run, out)
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["env"][field] != value
+    cfg["env"][field] = value
+    (out / "config.json").write_text(json.dumps(cfg))
+    capsys.readouterr()
+    assert evaluate.main([str(out), "--episodes", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "was saved by a run of another shape" in err and "in the checkpoint and" in err, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert run.main(TINY + ["--set", f"env.{field}={value}"] + ["--out", str(out), "--resume", "--no-gif"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "was saved by a run of another shape" in err[-1] and "Traceback" not in "\n".join(err)
+
+
+def test_a_best_already_on_disk_at_its_step_is_kept(tmp_path):
+    """A run killed after writing a chunk's best but before its latest redoes that chunk on resume
+    and saves the same best again: RunCheckpoints keeps the complete one instead of failing."""
+    from marl_cluster.checkpoint import RunCheckpoints
+
+    state = {"w": np.arange(3.0)}
+    ckpt = RunCheckpoints(str(tmp_path))
+    ckpt.save(2, state, best=True)
+    ckpt.latest.delete(2)  # as if killed before the latest was renamed into place
+    ckpt.save(2, state, best=True)
+    assert ckpt.best.all_steps() == [2] and ckpt.latest.all_steps() == [2]
+    np.testing.assert_array_equal(ckpt.restore_best(state)[1]["w"], state["w"])
+    ckpt.close()
+
+
+def test_a_run_killed_mid_checkpoint_resumes_to_the_same_run(full_run, tmp_path):
+    """One SIGKILL, at a point drawn from a seeded generator among TINY's two saves (here its second
+    save, while orbax writes the latest checkpoint), then --resume from the first: the parameters,
+    the best checkpoint, the metrics and the evaluation are the uninterrupted run's."""
+    out = str(tmp_path / "killed")
+    points = _kill_and_resume(TINY, out, n_chunks=2, per_chunk=2, kills=1, seed=0)
+    assert points == [(2, "latest")]
+    _assert_same_run(out, full_run)
+
+
+# 8 battles, one update of 32 decisions per chunk, 32 chunks: enough for 20 kills that advance the
+# run by 0-2 chunks each
+LONG = ["hill", "--preset", "smoke", "--battles", "8", "--total-steps", "1024", "--updates-per-chunk", "1",
+        "--set", "n_steps=4", "--set", "n_minibatches=2", "--eval-episodes", "6", "--target-win-rate", "2"]
+
+
+@pytest.mark.slow  # 22 JAX processes, ~20 s each on 2 cores
+def test_twenty_kills_at_random_points_resume_to_the_same_run(tmp_path):
+    want = str(tmp_path / "whole")
+    assert run.main(LONG + ["--out", want, "--no-gif"]) == 0
+    out = str(tmp_path / "killed")
+    points = _kill_and_resume(LONG, out, n_chunks=32, per_chunk=1, kills=20, seed=0)
+    assert len(points) == 20, points
+    assert {p for _, p in points} == set(PHASES), points
+    _assert_same_run(out, want)
