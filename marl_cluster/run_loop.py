@@ -80,6 +80,24 @@ def _mode_win_rates(trainer, state, cfg, episodes: int, update: int) -> list[flo
             for s in range(cfg.n_seeds)]
 
 
+def _lost_peer(error, update: int, saved: int | None, bar) -> None:
+    """A collective failed in a multi-process run because a peer died (its sockets closed, so Gloo's
+    all-reduce fails at once): one line naming the lost process and the checkpoint to resume from,
+    then exit 2 at once. A normal exit would wait on JAX's shutdown barrier, which the dead peer
+    never reaches, and abort from C++ with a stack trace after --dist-timeout."""
+    import jax
+
+    n, me = jax.process_count(), jax.process_index()
+    who = f"process {1 - me}" if n == 2 else "another process"
+    first = next((line.strip() for line in str(error).splitlines() if line.strip()), type(error).__name__)
+    bar.close()
+    print(f"error: process {me} of {n} lost {who} during the chunk after update {update} ({first[:160]}); "
+          f"the last checkpoint is update {saved}: relaunch every process with --resume", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(2)
+
+
 def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> int:
     """Train `cfg` into the (already claimed) run directory `out` over `devices`; 0 on success, 1
     after a NaN stop, 2 when there is nothing to resume or the run's files could not be written."""
@@ -119,9 +137,14 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
     last = cfg.n_chunks if opts.max_chunks is None else min(cfg.n_chunks, done_chunks + opts.max_chunks)
     for c in range(done_chunks, last):
         tc = time.perf_counter()
-        new_state, m = compiled.chunk(state)
-        jax.block_until_ready(new_state)
-        m = distributed.host_copy(m)
+        try:
+            new_state, m = compiled.chunk(state)
+            jax.block_until_ready(new_state)
+            m = distributed.host_copy(m)
+        except jax.errors.JaxRuntimeError as e:
+            if jax.process_count() == 1:
+                raise
+            _lost_peer(e, c * per_chunk, ckpt.latest_step(), bar)
         if not bool(np.all(np.asarray(m.params_finite))):
             bad = int(np.argmin(np.asarray(m.params_finite).all(axis=1)))
             print(f"\nerror: NaN or inf in the parameters of seed {bad} during updates "

@@ -129,3 +129,48 @@ def test_a_run_resumes_only_on_its_process_count(tmp_path):
     check_launch(str(tmp_path), 2, resume=True)
     with pytest.raises(ValueError, match="started on 2 processes"):
         check_launch(str(tmp_path), 1, resume=True)
+
+
+KILL_WORKER = os.path.join(ROOT, "tests", "kill_worker.py")
+
+
+@pytest.mark.slow  # two 2-process runs of the CLI, ~2-3 min on 2 cores
+def test_a_peer_killed_mid_run_stops_the_other_with_one_line_and_both_resume(tmp_path):
+    """Process 1 of a 2-process run SIGKILLs itself after its third checkpoint (tests/kill_worker.py):
+    process 0 exits 2 at once, not after a hang or a C++ abort, with one line naming the lost
+    process and the checkpoint to resume from; then --resume on both finishes the run."""
+    import time
+
+    out = str(tmp_path / "run")
+
+    def launch(resume, kill_peer):
+        port = _free_port()
+        args = ["skirmish", "--preset", "smoke", "--battles", "8", "--total-steps", "256", "--updates-per-chunk",
+                "1", "--set", "n_steps=4", "--set", "n_minibatches=2", "--eval-episodes", "4", "--target-win-rate",
+                "2", "--no-gif", "--out", out, "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                "--dist-timeout", "10"] + (["--resume"] if resume else [])
+        procs = []
+        for pid in (0, 1):
+            env = _env()
+            env.pop("KILL_AT", None)
+            if kill_peer and pid == 1:
+                env["KILL_AT"] = "3:saved"
+            procs.append(subprocess.Popen([sys.executable, KILL_WORKER, *args, "--process-id", str(pid)], env=env,
+                                          cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+        return procs
+
+    p0, p1 = launch(resume=False, kill_peer=True)
+    _, err1 = p1.communicate(timeout=600)
+    died = time.monotonic()
+    assert p1.returncode == -9, err1[-2000:]
+    _, err0 = p0.communicate(timeout=120)
+    assert p0.returncode == 2 and time.monotonic() - died < 60, err0[-3000:]
+    last = err0.strip().splitlines()[-1]
+    assert last.startswith("error: process 0 of 2 lost process 1") and "the last checkpoint is update 3" in last
+    assert "relaunch every process with --resume" in last and "Check failure" not in err0
+    for p in launch(resume=True, kill_peer=False):
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err[-3000:]
+    with open(os.path.join(out, "metrics.csv")) as f:
+        updates = [int(float(line.split(",")[1])) for line in f.readlines()[1:]]
+    assert updates == list(range(1, 9))
