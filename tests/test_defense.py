@@ -118,3 +118,42 @@ def test_one_group_standing_at_the_point_loses():
     play = ev.make_env_play(env, ev.group_actor(env, lambda g, b, sc, c: jnp.zeros_like(g.centers)), 64)
     out = np.asarray(play(None, jax.random.PRNGKey(0))["outcome"])
     assert (out == WIN).mean() <= 0.3
+
+
+# a wall across a 40 x 40 map at y = 12-14 with a gap at x = 4-8, one ally holding below it and
+# one attack-moving enemy above it, 8.5 cells from the ally: within acquire range, out of weapon range
+def _walled(gates):
+    from marl_cluster.sim.formations import Block
+    from marl_cluster.sim.maps import MapSpec, Squad
+
+    spec = MapSpec(name="walled", size=(40.0, 40.0), allies=Block(center=(20.0, 9.0), cols=1),
+                   squads=(Squad(Block(center=(20.0, 17.5), cols=1), ATTACK_MOVE, (20.0, 2.0)),),
+                   n_allies=1, n_enemies=1, terrain=((0.0, 12.0, 4.0, 14.0), (8.0, 12.0, 40.0, 14.0)),
+                   gates=gates, time_limit_s=60.0, army_jitter=0.0, unit_jitter=0.0)
+    s = maps.make_scenario(spec, 1, 1)
+    state = maps.reset(jax.random.PRNGKey(0), s)
+    stance = jnp.asarray([HOLD, ATTACK_MOVE], jnp.int32)
+    return s, state.replace(orders=state.orders.replace(stance=stance))
+
+
+def _play(scenario, state, ticks):
+    tick = jax.jit(physics.tick)
+    path = []
+    for _ in range(ticks):
+        state, _ = tick(state, scenario.params)
+        path.append(np.asarray(state.pos[1]))
+    return np.stack(path)
+
+
+def test_without_a_gate_an_enemy_chases_through_the_wall_and_sticks():
+    path = _play(*_walled(()), 60)
+    np.testing.assert_allclose(path[-1, 0], 20.0, atol=1e-4)  # straight at the ally...
+    assert path[-1, 1] > 14.0 and abs(path[-1, 1] - path[-20, 1]) < 1e-4  # ...pressed on the wall's top
+
+
+def test_a_gate_leads_the_enemy_through_the_gap_and_then_it_chases():
+    path = _play(*_walled(((0.0, 12.0, 40.0, 40.0, 6.0, 10.0),)), 120)
+    below = np.nonzero(path[:, 1] < 12.0)[0]
+    assert below.size, "the enemy never came through the gap"
+    assert np.all(np.abs(path[below[0] - 1:below[0] + 1, 0] - 6.0) < 2.0)  # through the gap's middle
+    assert path[-1, 0] > 8.0  # then it turned for the ally (acquire range), not on to the waypoint

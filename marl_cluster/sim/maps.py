@@ -65,6 +65,10 @@ class MapSpec:
     spawn_region: tuple[float, float, float, float] | None = None
     # the spawn curriculum's chance (EnvConfig.spawn_spread) that `default_train_config` uses here
     train_spawn_spread: float = 0.0
+    # (x0, y0, x1, y1, wx, wy) each: an enemy inside the rectangle walks to the waypoint (wx, wy)
+    # instead of its goal or the ally it would chase (SimParams.gates): how a map without
+    # path-finding leads its enemies through a gap in a wall
+    gates: tuple[tuple[float, float, float, float, float, float], ...] = ()
     description: str = ""
 
 
@@ -120,6 +124,13 @@ DEFENSE_DIVIDER = (27.0, 27.0, 37.0, 64.0)  # the wall between the lanes (x0, y0
 DEFENSE_EXIT = 8.0
 DEFENSE_EXITS = tuple((x, DEFENSE_WALL_Y - DEFENSE_EXIT) for x in DEFENSE_GAP_X)  # (left, right) (x, y)
 DEFENSE_WAIT_S = 30.0
+# each lane's gate (MapSpec.gates): an enemy on or above the lane's wall walks to a point 2 cells
+# below the middle of the gap, so it neither chases an ally through the wall nor slides along the
+# wall's top away from the gap (both left it stuck there, to the time limit)
+DEFENSE_GATES = (
+    (0.0, DEFENSE_WALL_Y, DEFENSE_DIVIDER[0], 64.0, DEFENSE_GAP_X[0], DEFENSE_WALL_Y - 2.0),
+    (DEFENSE_DIVIDER[2], DEFENSE_WALL_Y, 64.0, 64.0, DEFENSE_GAP_X[1], DEFENSE_WALL_Y - 2.0),
+)
 
 
 def _defense_terrain() -> tuple[tuple[float, float, float, float], ...]:
@@ -141,17 +152,18 @@ DEFENSE = MapSpec(
         Squad(Block(center=(54.0, 50.0), cols=6), Stance.ATTACK_MOVE, (32.0, 10.0)),
     ),
     # the paper's "randomly chosen number of enemies approaching in two directions": a uniform
-    # total in 30-50 each episode (the slots beyond it spawn dead; the array holds 50), of which a
+    # total in 38-58 each episode (the slots beyond it spawn dead; the array holds 58), of which a
     # uniform 20-80 % comes down the left lane. Above about 40 the allies win only by holding the
     # gaps' exits with groups sized to each lane (docs/training.md, "Well-posedness")
-    n_enemies=50,
-    enemy_range=(30, 50),
+    n_enemies=58,
+    enemy_range=(38, 58),
     split=(0.2, 0.8),
     terrain=_defense_terrain(),
+    gates=DEFENSE_GATES,
     objective=(32.0, 10.0, 4.0),
     time_limit_s=90.0,
     description=(
-        "two lanes, each through a 6-cell gap, meet at the allies' point; 30-50 enemies a battle, "
+        "two lanes, each through a 6-cell gap, meet at the allies' point; 38-58 enemies a battle, "
         "a random share down each lane"
     ),
 )
@@ -292,6 +304,7 @@ def make_scenario(
         terrain=jnp.asarray(rects),
         size=jnp.asarray(spec.size, jnp.float32),
         objective=jnp.asarray(objective),
+        gates=jnp.asarray(spec.gates, jnp.float32) if spec.gates else None,
         dt=DT,
         capture_ticks=int(round(spec.capture_s / DT)),
         time_limit=int(round(spec.time_limit_s / DT)),

@@ -165,6 +165,17 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     near_x, near_y = x[near], y[near]
     gx = jnp.where(chase, near_x, goal[:, 0])
     gy = jnp.where(chase, near_y, goal[:, 1])
+    if params.gates is not None:
+        # the simulator has no path-finding: an enemy that chases an ally it acquired through a wall
+        # presses against the wall for good, so inside a gate's rectangle it walks to the gate's
+        # waypoint (beyond the wall's gap) instead, firing at what comes into range on the way
+        g = params.gates
+        ex, ey = x[na:, None], y[na:, None]
+        inside = (ex >= g[:, 0]) & (ex <= g[:, 2]) & (ey >= g[:, 1]) & (ey <= g[:, 3])  # [E, Q]
+        which = jnp.argmax(inside, axis=1)
+        gated = inside.any(axis=1)
+        gx = gx.at[na:].set(jnp.where(gated, g[which, 4], gx[na:]))
+        gy = gy.at[na:].set(jnp.where(gated, g[which, 5], gy[na:]))
     moves = (health > 0.0) & ~fire & (stance != Stance.HOLD) & ~(attack & in_range)
     mx, my = gx - x, gy - y
     dist = jnp.sqrt(mx * mx + my * my)

@@ -48,6 +48,9 @@ class SimParams:
     terrain: jnp.ndarray  # [R, 4] impassable rectangles (x0, y0, x1, y1)
     size: jnp.ndarray  # [2] map width, height
     objective: jnp.ndarray  # [3] (x, y, radius) of the point enemies try to take; radius 0: none
+    # [Q, 6] (x0, y0, x1, y1, wx, wy): an enemy inside a gate's rectangle walks to its waypoint
+    # (wx, wy) instead of its goal or the ally it would chase; None: the map has no gates
+    gates: jnp.ndarray | None = None
     dt: float = DT  # seconds per tick
     capture_ticks: int = 32  # ticks an objective must be held by enemies alone to count as taken
     # ticks before a time-out; static because episode lengths (scan lengths) are computed from it
