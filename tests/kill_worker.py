@@ -32,9 +32,17 @@ def _die() -> None:
 
 def install(save_index: int, phase: str) -> None:
     """Patch the run's writers so that the process dies at `phase` of its `save_index`-th save."""
-    from orbax.checkpoint._src.path import atomicity
+    import orbax.checkpoint
 
     from marl_cluster import checkpoint, metrics
+
+    try:  # orbax's private module: a version that moves it must fail here, not skip the mid-write kills
+        from orbax.checkpoint._src.path import atomicity
+
+        atomicity.AtomicRenameTemporaryPath.finalize  # noqa: B018
+    except (ImportError, AttributeError) as e:
+        raise SystemExit(f"tests/kill_worker.py: orbax-checkpoint {orbax.checkpoint.__version__} has no "
+                         f"AtomicRenameTemporaryPath.finalize to kill a write in ({e}); update the worker") from e
 
     if phase not in PHASES:
         raise SystemExit(f"KILL_AT phase must be one of {PHASES}, got {phase!r}")
