@@ -78,6 +78,9 @@ def resolve(coordinator: str | None = None, num_processes: int | None = None, pr
     return DistConfig(coordinator=addr, num_processes=n, process_id=0 if pid is None else pid, timeout_s=timeout_s)
 
 
+SHUTDOWN_TIMEOUT_S = 4 * 3600
+
+
 def initialize(dist: DistConfig) -> None:
     """Join the multi-process run (nothing for a single process). Must run before any JAX
     computation. A process that cannot reach the others within `timeout_s`, or whose peer stops
@@ -93,7 +96,9 @@ def initialize(dist: DistConfig) -> None:
         process_id=dist.process_id,
         initialization_timeout=dist.timeout_s,
         heartbeat_timeout_seconds=dist.timeout_s,
-        shutdown_timeout_seconds=dist.timeout_s,
+        # the other processes wait at JAX's shutdown barrier while process 0 evaluates alone (minutes
+        # for 1,000 episodes), so the barrier gets hours; heartbeats still catch a dead peer
+        shutdown_timeout_seconds=max(dist.timeout_s, SHUTDOWN_TIMEOUT_S),
     )
 
 
