@@ -307,7 +307,7 @@ class EnvConfig:
 # --------------------------------------------------------------------------------------- train
 TRAIN_BATTLES = 256  # default battles side by side for training (SimConfig's 1024 is for the env alone)
 BUFFER_NAMES = ("images", "units")
-HEAD_NAMES = ("tanh", "linear")  # TrainConfig.head
+HEAD_NAMES = ("tanh", "linear", "discrete")  # TrainConfig.head
 LR_SCHEDULES = ("anneal_total", "constant", "anneal_fixed")  # TrainConfig.lr_schedule
 
 
@@ -346,7 +346,11 @@ class TrainConfig:
     # action_scale by the mode), and the pre-tanh std stays within [0.31, 1.31]. "linear": loc is
     # the Dense output itself, so the mode reaches any point of (-1, 1); s = 3 tanh(raw / 3), so the
     # pre-tanh std stays within (0.05, 3.05), bounded both ways with a gradient everywhere.
+    # "discrete": each action component is drawn from its own categorical over `action_bins`
+    # evenly spaced values of [-1, 1] (agents.distributions), so the mode is the most probable
+    # move and the samples converge on it as the policy sharpens.
     head: str = "tanh"
+    action_bins: int = 5  # values per action component with head="discrete" (odd: 0 is one)
     # discount_shaping: the environment's shaping uses this config's gamma (env.shaping_gamma =
     # gamma, `resolved_env`), the policy-invariant form; an env.shaping_gamma set to another
     # value is an error. False: env.shaping_gamma as given (None: today's undiscounted term).
@@ -368,6 +372,7 @@ class TrainConfig:
             raise ValueError(f"{c}.discount_shaping must be true or false, got {self.discount_shaping!r}")
         for f in ("n_steps", "total_steps", "n_epochs", "n_minibatches", "updates_per_chunk", "n_seeds"):
             check_int(c, f, getattr(self, f))
+        check_int(c, "action_bins", self.action_bins, 2)
         check_int(c, "seed", self.seed, 0)
         if not isinstance(self.anneal_lr, bool):
             raise ValueError(f"{c}.anneal_lr must be true or false, got {self.anneal_lr!r}")

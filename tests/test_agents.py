@@ -241,6 +241,40 @@ def test_a_linear_head_reaches_every_target_and_tanh_does_not(action_dim):
     np.testing.assert_allclose(np.asarray(dist.create_dist(lg).scale), jax.nn.softplus(-3.0) + 0.001, rtol=1e-4)
 
 
+@pytest.mark.parametrize("action_dim, bins", [(2, 5), (3, 4)])
+def test_the_discrete_head_is_one_categorical_per_component(action_dim, bins):
+    """FactorizedCategorical against a hand computation: uniform logits give D ln(bins) entropy
+    and bins^-D per joint action; its mode is each component's most probable value; the joint
+    probabilities sum to 1; samples follow the softmax; bins are evenly spaced over [-1, 1]."""
+    from marl_cluster.agents.distributions import FactorizedCategorical
+
+    dist = FactorizedCategorical(action_dim, bins)
+    assert dist.param_size == action_dim * bins
+    np.testing.assert_allclose(dist.values, np.linspace(-1, 1, bins), atol=1e-6)
+    uniform = jnp.zeros((3, action_dim * bins))
+    np.testing.assert_allclose(dist.entropy(uniform), action_dim * np.log(bins), rtol=1e-6)
+    raw = jnp.zeros((3, action_dim), jnp.int32)
+    np.testing.assert_allclose(dist.log_prob(uniform, raw), -action_dim * np.log(bins), rtol=1e-6)
+
+    rng = np.random.default_rng(0)
+    logits = jnp.asarray(rng.normal(size=(action_dim * bins,)) * 2, jnp.float32)
+    p = np.asarray(jax.nn.softmax(logits.reshape(action_dim, bins), axis=-1))
+    np.testing.assert_allclose(dist.mode(logits), np.linspace(-1, 1, bins)[p.argmax(-1)], atol=1e-6)
+    joint = np.stack(np.meshgrid(*[np.arange(bins)] * action_dim, indexing="ij"), -1).reshape(-1, action_dim)
+    lp = np.asarray(jax.vmap(lambda r: dist.log_prob(logits, r))(jnp.asarray(joint, jnp.int32)))
+    np.testing.assert_allclose(np.exp(lp).sum(), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(lp, np.log(p[np.arange(action_dim), joint]).sum(-1), rtol=1e-5)
+    np.testing.assert_allclose(dist.entropy(logits), -(p * np.log(p)).sum(), rtol=1e-5)
+
+    samples = np.asarray(jax.vmap(lambda k: dist.sample_no_postprocessing(logits, k))(
+        jax.random.split(jax.random.PRNGKey(0), 20_000)))
+    assert samples.dtype == np.int32 and samples.shape == (20_000, action_dim)
+    freq = np.stack([np.bincount(samples[:, d], minlength=bins) for d in range(action_dim)]) / 20_000
+    np.testing.assert_allclose(freq, p, atol=0.015)
+    values = np.linspace(-1, 1, bins)[samples[:4]]
+    np.testing.assert_allclose(dist.postprocess(jnp.asarray(samples[:4])), values, atol=1e-6)
+
+
 def test_the_trainers_head_follows_the_envs_action_size(monkeypatch):
     """make_parts sizes the network's head and brax's distribution from ClusterEnv.action_shape."""
     from marl_cluster.env import ClusterEnv
@@ -249,6 +283,8 @@ def test_the_trainers_head_follows_the_envs_action_size(monkeypatch):
     monkeypatch.setattr(ClusterEnv, "action_shape", property(lambda self: (self.n_groups, 3)))
     parts = train.make_parts(tiny_config(head="linear"))
     assert parts.net.action_dim == 3 and parts.net.head == "linear" and parts.dist.param_size == 6
+    parts = train.make_parts(tiny_config(head="discrete", action_bins=7))
+    assert parts.net.action_bins == 7 and parts.dist.param_size == 21 and parts.dist.event_size == 3
 
 
 def _lr_at(config, updates):
@@ -334,12 +370,14 @@ OPTIONS_ON = {"head": "linear", "discount_shaping": True, "lr_schedule": "anneal
               "lr_anneal_steps": N_BATTLES * N_STEPS * 4}
 
 
-@pytest.mark.parametrize("buffer, options", [("images", False), ("units", False), ("units", True)])
-def test_the_update_sees_the_rollouts_policy(buffer, options):
+@pytest.mark.parametrize("buffer, options, head", [("images", False, "tanh"), ("units", False, "tanh"),
+                                                   ("units", True, "tanh"), ("images", False, "discrete")])
+def test_the_update_sees_the_rollouts_policy(buffer, options, head):
     """Before the first optimiser step the loss's log-probabilities are the rollout's: what the
     buffer hands back is what the rollout's policy acted on (with the learner options on too:
-    the unit buffer keeps the tick that time_left needs)."""
-    cfg = tiny_config(buffer)
+    the unit buffer keeps the tick that time_left needs; and with the discrete head, whose raw
+    actions are bin indices)."""
+    cfg = tiny_config(buffer, head=head)
     if options:
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, time_in_obs=True), **OPTIONS_ON)
         assert cfg.resolved_env.shaping_gamma == cfg.gamma
@@ -404,7 +442,7 @@ def test_the_update_is_a_function_of_its_state(tiny):
 @pytest.mark.parametrize(
     "kwargs, field",
     [({"preset": "huge"}, "preset"), ({"lr": -1e-3}, "lr"), ({"n_minibatches": 7}, "n_minibatches"),
-     ({"total_steps": 10}, "total_steps"), ({"buffer": "pixels"}, "buffer")],
+     ({"total_steps": 10}, "total_steps"), ({"buffer": "pixels"}, "buffer"), ({"action_bins": 1}, "action_bins")],
 )
 def test_bad_train_config_names_the_field(kwargs, field):
     base = default_train_config("hill", "smoke", n_battles=8)
@@ -415,14 +453,15 @@ def test_bad_train_config_names_the_field(kwargs, field):
 # ------------------------------------------------------------------------------- runs that must learn
 
 
-def test_smoke_training_learns_the_skirmish():
+@pytest.mark.parametrize("head", ["tanh", "discrete"])
+def test_smoke_training_learns_the_skirmish(head):
     """On the trivial skirmish map (6 allies walk to 3 holding enemies) the win rate rises clearly
-    above the untrained policy's within a few updates."""
+    above the untrained policy's within a few updates, with either kind of action head."""
     # stance "move": with attack_move the members fight on their own and an untrained policy
     # already wins 93 % here, leaving nothing for PPO to learn
     cfg = default_train_config("skirmish", "smoke", n_battles=64, k=2, stance="move")
     cfg = dataclasses.replace(cfg, n_steps=16, total_steps=64 * 16 * 20, updates_per_chunk=5, n_minibatches=4,
-                              lr=1e-3)
+                              lr=1e-3, head=head)
     compiled = train.compile_trainer(train.make_train(cfg), jax.local_devices()[:1])
     ts = compiled.init()
     rates = []

@@ -267,7 +267,7 @@ def test_override_sets_an_optional_field_back_to_none():
         ("env.time_in_obs", "maybe", r"env.time_in_obs must be true or false, got 'maybe'"),
         ("env.shaping_gamma", "1.5", r"EnvConfig.shaping_gamma must be >= 0.0 and <= 1.0, got 1.5"),
         ("env.terminal_potential", "last", r"EnvConfig.terminal_potential must be one of .*'zero'\], got 'last'"),
-        ("head", "relu", r"TrainConfig.head must be one of \['linear', 'tanh'\], got 'relu'"),
+        ("head", "relu", r"TrainConfig.head must be one of \['discrete', 'linear', 'tanh'\], got 'relu'"),
         ("lr_schedule", "cosine", r"TrainConfig.lr_schedule must be one of .*'anneal_fixed'.*got 'cosine'"),
         ("lr_anneal_steps", "0", r"TrainConfig.lr_anneal_steps must be an integer >= 1, got 0"),
         ("discount_shaping", "yes", r"discount_shaping must be true or false, got 'yes'"),

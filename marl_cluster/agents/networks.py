@@ -10,8 +10,10 @@ Bi-LSTM outputs plus an MLP over every unit's position and health.
 
 `head` (`TrainConfig.head`): "tanh" is the above; "linear" drops the tanh on loc, so the mode
 tanh(loc) can reach any point of (-1, 1)^D, and bounds the scale softly by 3 tanh(scale / 3)
-(pre-tanh std in (0.05, 3.05)). With `Observation.time_left` present (EnvConfig.time_in_obs) the
-time left joins every group's features next to its centre, and the critic's input.
+(pre-tanh std in (0.05, 3.05)); "discrete" emits D x `action_bins` logits per group, read as one
+categorical per action component over evenly spaced values of [-1, 1]. With
+`Observation.time_left` present (EnvConfig.time_in_obs) the time left joins every group's features
+next to its centre, and the critic's input.
 
 Masking: the Bi-LSTM skips dead or empty groups (their step leaves the carry unchanged), and
 pooled and output values ignore them, so a dead group's input changes nothing else.
@@ -30,6 +32,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from marl_cluster.agents.distributions import FactorizedCategorical
 from marl_cluster.config import PRESETS, NetConfig
 from marl_cluster.control.observe import Observation
 
@@ -96,11 +99,13 @@ class _MaskedLSTM(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """obs (one battle) -> (logits [G, 2 action_dim] for a NormalTanhDistribution, value [])."""
+    """obs (one battle) -> (logits [G, P], value []): P = 2 action_dim for a NormalTanhDistribution
+    ("tanh", "linear"), action_dim x action_bins for a FactorizedCategorical ("discrete")."""
 
     cfg: NetConfig
     action_dim: int = 2  # the environment's action size per group
-    head: str = "tanh"  # TrainConfig.head: "tanh" or "linear"
+    head: str = "tanh"  # TrainConfig.head: "tanh", "linear" or "discrete"
+    action_bins: int = 5  # TrainConfig.action_bins: values per action component ("discrete" only)
 
     @nn.compact
     def __call__(self, obs: Observation, train: bool = False):
@@ -137,15 +142,18 @@ class ActorCritic(nn.Module):
             if norm:
                 y = _Norm(c.norm)(y, train)
             y = nn.relu(y)
-        out = nn.Dense(2 * self.action_dim, kernel_init=nn.initializers.orthogonal(0.01))(y)
-        if self.head == "tanh":
+        n_out = self.action_dim * self.action_bins if self.head == "discrete" else 2 * self.action_dim
+        out = nn.Dense(n_out, kernel_init=nn.initializers.orthogonal(0.01))(y)
+        if self.head == "discrete":  # D x bins categorical logits (agents.distributions)
+            logits = out
+        elif self.head == "tanh":
             logits = jnp.tanh(out)
         elif self.head == "linear":
             loc, scale = jnp.split(out, 2, axis=-1)
             b = LINEAR_SCALE_BOUND
             logits = jnp.concatenate([loc, b * jnp.tanh(scale / b)], axis=-1)
         else:
-            raise ValueError(f"ActorCritic.head must be 'tanh' or 'linear', got {self.head!r}")
+            raise ValueError(f"ActorCritic.head must be 'tanh', 'linear' or 'discrete', got {self.head!r}")
         logits = jnp.where(mask[:, None], logits, 0.0)
 
         # centralised critic: masked mean of the groups' Bi-LSTM outputs + every unit's state
@@ -160,9 +168,13 @@ class ActorCritic(nn.Module):
         return logits, value
 
 
-def action_distribution(action_dim: int = 2):
-    """The per-group action distribution over the network's 2 `action_dim` outputs (brax's
-    tanh-Gaussian)."""
+def action_distribution(action_dim: int = 2, head: str = "tanh", action_bins: int = 5):
+    """The per-group action distribution over the network's outputs: brax's tanh-Gaussian over
+    2 `action_dim` outputs, or with the "discrete" head `action_dim` categoricals of `action_bins`
+    values each (`agents.distributions.FactorizedCategorical`)."""
     from marl_cluster.brax_import import import_brax
+
+    if head == "discrete":
+        return FactorizedCategorical(action_dim, action_bins)
 
     return import_brax("brax.training.distribution").NormalTanhDistribution(event_size=action_dim)

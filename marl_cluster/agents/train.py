@@ -65,7 +65,7 @@ class Transition:
     """One decision in every battle (leading [B]; the rollout stacks them to [T, B])."""
 
     source: object  # what the `Buffer` keeps of the observation
-    raw_action: jnp.ndarray  # [B, G, D] pre-tanh sample (D = ClusterEnv.action_shape[-1])
+    raw_action: jnp.ndarray  # [B, G, D] pre-tanh sample, or int32 bin indices (D = ClusterEnv.action_shape[-1])
     log_prob: jnp.ndarray  # [B, G]
     value: jnp.ndarray  # [B]
     reward: jnp.ndarray  # [B]
@@ -221,7 +221,9 @@ class Parts:
     env: ClusterEnv
     env_params: EnvParams
     net: networks.ActorCritic
-    dist: object  # brax's NormalTanhDistribution over the network's 2 D outputs per group (D: action size)
+    # brax's NormalTanhDistribution over the network's 2 D outputs per group (D: action size), or
+    # with the "discrete" head a FactorizedCategorical over its D x action_bins logits
+    dist: object
     tx: optax.GradientTransformation
     buffer: Buffer
     batch_norm: bool
@@ -237,7 +239,7 @@ class Parts:
 
 
 def forward(parts: Parts, variables: dict, obs: Observation, train: bool):
-    """The network over a batch of observations [N]: (logits [N, G, 2 D], values [N], batch_stats)."""
+    """The network over a batch of observations [N]: (logits [N, G, P], values [N], batch_stats)."""
 
     def one(o):
         if parts.batch_norm and train:
@@ -442,8 +444,8 @@ def make_parts(config: TrainConfig) -> Parts:
         config=config,
         env=env,
         env_params=env_params,
-        net=networks.ActorCritic(net_cfg, action_dim=action_dim, head=config.head),
-        dist=networks.action_distribution(action_dim),
+        net=networks.ActorCritic(net_cfg, action_dim=action_dim, head=config.head, action_bins=config.action_bins),
+        dist=networks.action_distribution(action_dim, config.head, config.action_bins),
         tx=optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(schedule, eps=1e-5)),
         buffer=BUFFERS[config.buffer](env, env_params),
         batch_norm=net_cfg.norm == "batch",

@@ -1,0 +1,71 @@
+"""A group's move drawn from a few values per axis: the `discrete` head's action distribution.
+
+Each of the D components of a group's action (D = `ClusterEnv.action_shape[-1]`, 2 for a move) is
+drawn from its own categorical over `n_bins` evenly spaced values of [-1, 1] (5 bins: -1, -0.5, 0,
+0.5, 1; an odd count includes 0, "stay"). The components are independent given the observation,
+so the network emits D x n_bins logits per group and the joint log-probability and entropy are
+sums over the components. The env still receives a point of [-1, 1]^D, so nothing outside the
+learner changes.
+
+Why: a tanh-Gaussian's mode and its samples can behave very differently (docs/training.md: on
+defense the mode won 79-84 % where the samples won 88-95 %), and its entropy bonus keeps the
+Gaussian broad. A categorical's mode is its most probable value, and as it sharpens the samples
+become the mode. Discretising each axis of a continuous action, rather than enumerating the joint
+grid, is the scheme of Tang and Agrawal (2020), "Discretizing continuous action space for
+on-policy optimization", who found it learns faster than the Gaussian under PPO.
+
+The interface is the part of brax's `ParametricDistribution` that the trainer uses
+(`sample_no_postprocessing`, `log_prob`, `postprocess`, `entropy`, `mode`, `sample`,
+`param_size`); the "raw" action the rollout stores is the bin index, int32 [..., D].
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+class FactorizedCategorical:
+    """D independent categoricals over `n_bins` values of [-1, 1]; logits [..., D * n_bins]."""
+
+    def __init__(self, event_size: int, n_bins: int):
+        if n_bins < 2:
+            raise ValueError(f"FactorizedCategorical: n_bins must be at least 2, got {n_bins}")
+        self.event_size = event_size
+        self.n_bins = n_bins
+        self.param_size = event_size * n_bins
+
+    @property
+    def values(self) -> jnp.ndarray:
+        """[n_bins] the action value of each bin, evenly spaced from -1 to 1."""
+        return jnp.linspace(-1.0, 1.0, self.n_bins)
+
+    def _log_probs(self, logits):  # [..., D * n_bins] -> [..., D, n_bins], normalised per component
+        shaped = logits.reshape(logits.shape[:-1] + (self.event_size, self.n_bins))
+        return jax.nn.log_softmax(shaped, axis=-1)
+
+    def sample_no_postprocessing(self, logits, key):
+        """[..., D] int32: one bin per component."""
+        shaped = logits.reshape(logits.shape[:-1] + (self.event_size, self.n_bins))
+        return jax.random.categorical(key, shaped, axis=-1).astype(jnp.int32)
+
+    def postprocess(self, raw):
+        """Bin indices [..., D] -> action values [..., D] in [-1, 1]."""
+        return self.values[raw]
+
+    def log_prob(self, logits, raw):
+        """[...]: the joint log-probability, the sum over the D components."""
+        lp = jnp.take_along_axis(self._log_probs(logits), raw[..., None].astype(jnp.int32), axis=-1)
+        return lp[..., 0].sum(-1)
+
+    def entropy(self, logits, key=None):
+        """[...]: exact, the sum over the components (`key` unused; brax's estimator needs one)."""
+        lp = self._log_probs(logits)
+        return -(jnp.exp(lp) * lp).sum((-2, -1))
+
+    def mode(self, logits):
+        """[..., D] the most probable value of each component."""
+        return self.values[jnp.argmax(self._log_probs(logits), axis=-1)]
+
+    def sample(self, logits, key):
+        return self.postprocess(self.sample_no_postprocessing(logits, key))
