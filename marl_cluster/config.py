@@ -309,6 +309,7 @@ TRAIN_BATTLES = 256  # default battles side by side for training (SimConfig's 10
 BUFFER_NAMES = ("images", "units")
 HEAD_NAMES = ("tanh", "linear", "discrete")  # TrainConfig.head
 LR_SCHEDULES = ("anneal_total", "constant", "anneal_fixed")  # TrainConfig.lr_schedule
+DETERMINISTIC_ACTIONS = ("mode", "mean")  # TrainConfig.deterministic_action
 
 
 @dataclasses.dataclass(frozen=True)
@@ -351,6 +352,12 @@ class TrainConfig:
     # move and the samples converge on it as the policy sharpens.
     head: str = "tanh"
     action_bins: int = 5  # values per action component with head="discrete" (odd: 0 is one)
+    # The deterministic policy that evaluations and the stop check play ("mode" in eval.json and
+    # the acceptance table). "mode": the distribution's most probable action. "mean" (head
+    # "discrete" only): each component's expected value, the move a broad policy's samples make on
+    # average; a broad categorical's mode sends every group the full value of one bin instead
+    # (docs/training.md). The tanh-Gaussian heads have no closed-form mean, so they take "mode".
+    deterministic_action: str = "mode"
     # discount_shaping: the environment's shaping uses this config's gamma (env.shaping_gamma =
     # gamma, `resolved_env`), the policy-invariant form; an env.shaping_gamma set to another
     # value is an error. False: env.shaping_gamma as given (None: today's undiscounted term).
@@ -368,6 +375,13 @@ class TrainConfig:
         check_choice(c, "buffer", self.buffer, BUFFER_NAMES)
         check_choice(c, "head", self.head, HEAD_NAMES)
         check_choice(c, "lr_schedule", self.lr_schedule, LR_SCHEDULES)
+        check_choice(c, "deterministic_action", self.deterministic_action, DETERMINISTIC_ACTIONS)
+        if self.deterministic_action == "mean" and self.head != "discrete":
+            raise ValueError(
+                f"{c}.deterministic_action='mean' needs head='discrete' (the expected value of each "
+                f"categorical), got head={self.head!r}, whose tanh-Gaussian has no closed-form mean; "
+                "use 'mode'"
+            )
         if not isinstance(self.discount_shaping, bool):
             raise ValueError(f"{c}.discount_shaping must be true or false, got {self.discount_shaping!r}")
         for f in ("n_steps", "total_steps", "n_epochs", "n_minibatches", "updates_per_chunk", "n_seeds"):

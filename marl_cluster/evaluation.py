@@ -309,7 +309,7 @@ def evaluate_policy(trainer, state, cfg, episodes: int, deterministic: bool = Tr
         key = jax.random.fold_in(key, battles + 1)
     r = play_in_batches(lambda key: play(variables, key), episodes, batch, key)
     return {"map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": trainer.env.n_groups,
-            "seed_index": seed_index, "actions": "mode" if deterministic else "sampled",
+            "seed_index": seed_index, "actions": trainer.config.deterministic_action if deterministic else "sampled",
             **summarize(r["outcome"], r["allies_alive"], r["return"])}
 
 

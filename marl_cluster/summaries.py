@@ -245,8 +245,13 @@ def run_row(run_dir: str) -> dict:
         "decisions_to_80": hit["env_steps"] if hit else float("nan"), "episodes_to_80": episodes,
         "wall_to_80_s": hit["wall_s"] + before if hit else float("nan"), "launch_to_train_end_s": launch,
         "mode": ev["win_rate"], "mode_ci95": ev["win_rate_ci95"], "sampled": ev["sampled"]["win_rate"],
-        "episodes": ev["episodes"],
+        "episodes": ev["episodes"], "actions": ev.get("actions", "mode"),
     }
+
+
+def _actions_note(row: dict) -> str:
+    """' (mean)' where a run's deterministic policy is not the mode (TrainConfig.deterministic_action)."""
+    return "" if row.get("actions", "mode") == "mode" else f" ({row['actions']})"
 
 
 def acceptance_table(run_rows: list[dict]) -> str:
@@ -260,7 +265,7 @@ def acceptance_table(run_rows: list[dict]) -> str:
         f"| {r['run']} | {r['map']} | {r['seed']} | {r['decisions']:,} | {r['stopped']} | "
         f"{_fmt(float(r['decisions_to_80']), ',.0f')} | {_fmt(r['episodes_to_80'], ',.0f')} | "
         f"{_fmt(r['wall_to_80_s'], '.0f')} s | {_fmt(r['launch_to_train_end_s'], '.0f')} s | "
-        f"{r['mode']:.3f} ({r['mode_ci95'][0]:.3f}–{r['mode_ci95'][1]:.3f}) | {r['sampled']:.3f} |"
+        f"{r['mode']:.3f} ({r['mode_ci95'][0]:.3f}–{r['mode_ci95'][1]:.3f}){_actions_note(r)} | {r['sampled']:.3f} |"
         for r in run_rows
     ]
     text = head + "\n".join(lines) + "\n"

@@ -265,6 +265,8 @@ def test_the_discrete_head_is_one_categorical_per_component(action_dim, bins):
     np.testing.assert_allclose(np.exp(lp).sum(), 1.0, rtol=1e-5)
     np.testing.assert_allclose(lp, np.log(p[np.arange(action_dim), joint]).sum(-1), rtol=1e-5)
     np.testing.assert_allclose(dist.entropy(logits), -(p * np.log(p)).sum(), rtol=1e-5)
+    np.testing.assert_allclose(dist.mean(logits), (p * np.linspace(-1, 1, bins)).sum(-1), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(dist.mean(uniform), 0.0, atol=1e-6)  # symmetric bins: a uniform policy stays
 
     samples = np.asarray(jax.vmap(lambda k: dist.sample_no_postprocessing(logits, k))(
         jax.random.split(jax.random.PRNGKey(0), 20_000)))
@@ -273,6 +275,27 @@ def test_the_discrete_head_is_one_categorical_per_component(action_dim, bins):
     np.testing.assert_allclose(freq, p, atol=0.015)
     values = np.linspace(-1, 1, bins)[samples[:4]]
     np.testing.assert_allclose(dist.postprocess(jnp.asarray(samples[:4])), values, atol=1e-6)
+
+
+def test_the_deterministic_action_is_the_mode_or_the_mean():
+    """Trainer.policy(deterministic=True) plays the distribution's mode by default and, with
+    deterministic_action='mean' (discrete head only), each component's expected value; a mean
+    asked of a tanh-Gaussian head is refused before anything is built."""
+    obs_cfg = tiny_config(head="discrete")
+    for action, expect in (("mode", "mode"), ("mean", "mean")):
+        tr = train.make_train(dataclasses.replace(obs_cfg, deterministic_action=action))
+        state = tr.init(jax.random.PRNGKey(0))
+        leaves, tree = jax.tree_util.tree_flatten(state.params)
+        keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))  # a head far from uniform
+        params = tree.unflatten([x + 0.5 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+        buf = tr.parts.buffer
+        obs = jax.vmap(buf.load)(jax.vmap(buf.store)(state.env_state))
+        logits, _, _ = train.forward(tr.parts, {"params": params}, obs, train=False)
+        got = tr.policy({"params": params}, obs, jax.random.PRNGKey(1), True)
+        np.testing.assert_allclose(got, getattr(tr.parts.dist, expect)(logits), atol=1e-6)
+        assert np.abs(np.asarray(tr.parts.dist.mode(logits) - tr.parts.dist.mean(logits))).max() > 0.05
+    with pytest.raises(ValueError, match="deterministic_action='mean' needs head='discrete'"):
+        tiny_config(deterministic_action="mean")
 
 
 def test_the_trainers_head_follows_the_envs_action_size(monkeypatch):

@@ -16,7 +16,8 @@ on-policy optimization", who found it learns faster than the Gaussian under PPO.
 
 The interface is the part of brax's `ParametricDistribution` that the trainer uses
 (`sample_no_postprocessing`, `log_prob`, `postprocess`, `entropy`, `mode`, `sample`,
-`param_size`); the "raw" action the rollout stores is the bin index, int32 [..., D].
+`param_size`), and `mean`, the deterministic action of `TrainConfig.deterministic_action="mean"`;
+the "raw" action the rollout stores is the bin index, int32 [..., D].
 """
 
 from __future__ import annotations
@@ -62,6 +63,12 @@ class FactorizedCategorical:
         """[...]: exact, the sum over the components (`key` unused; brax's estimator needs one)."""
         lp = self._log_probs(logits)
         return -(jnp.exp(lp) * lp).sum((-2, -1))
+
+    def mean(self, logits):
+        """[..., D] the expected value of each component: the move the samples drift by on average.
+        For a broad policy this, not the mode, is the deterministic action that behaves like the
+        samples (the mode sends a group the full bin value where the samples lean only slightly)."""
+        return (jnp.exp(self._log_probs(logits)) * self.values).sum(-1)
 
     def mode(self, logits):
         """[..., D] the most probable value of each component."""

@@ -398,9 +398,12 @@ def update(parts: Parts, state: TrainState) -> tuple[TrainState, UpdateMetrics]:
 
 
 def policy(parts: Parts, variables: dict, obs: Observation, key: jax.Array, deterministic: bool = False):
-    """Actions [B, G, D] for observations [B]: the distribution's mode, or a sample."""
+    """Actions [B, G, D] for observations [B]: the deterministic action (the distribution's mode,
+    or its mean with `TrainConfig.deterministic_action="mean"`), or a sample."""
     logits, _, _ = forward(parts, variables, obs, train=False)
-    return parts.dist.mode(logits) if deterministic else parts.dist.sample(logits, key)
+    if not deterministic:
+        return parts.dist.sample(logits, key)
+    return parts.dist.mean(logits) if parts.config.deterministic_action == "mean" else parts.dist.mode(logits)
 
 
 # ---------------------------------------------------------------------------------------- trainer
