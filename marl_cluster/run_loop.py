@@ -185,7 +185,8 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
                 stop_checks.append({"update": update, "mode_win_rates": rates})
                 if min(rates) < opts.target_win_rate:
                     bar.write(f"update {update}: the training win rate reached {opts.target_win_rate} but the "
-                              f"mode wins {', '.join(f'{r:.2f}' for r in rates)} of {opts.stop_check_episodes} "
+                              f"{cfg.deterministic_action} wins {', '.join(f'{r:.2f}' for r in rates)} of "
+                              f"{opts.stop_check_episodes} "
                               "evaluation battles; training on")
                     continue
             status = "solved"
