@@ -3,6 +3,7 @@
     python -m experiments.evaluate hill --policy blob --episodes 1000 --json
     python -m experiments.evaluate hill --policy groups --k 3 --stance attack_move   # through the env
     python -m experiments.evaluate flat --policy all_centroid --episodes 1000 --json
+    python -m experiments.evaluate runs/RUN --deterministic-action mean   # a discrete-head run
 
 `--policy groups` plays the map's hand-written group-level policy (`control.group_scripted`)
 through the decision-level environment, i.e. with exactly the interface a learner has; `stay`
@@ -12,6 +13,7 @@ through the decision-level environment, i.e. with exactly the interface a learne
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -33,6 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default="latest", choices=["latest", "best"], help="for a run directory")
     ap.add_argument("--sample", action="store_true",
                     help="for a run directory: sample actions as in training instead of taking the mode")
+    ap.add_argument("--deterministic-action", choices=["mode", "mean"], default=None,
+                    help="for a run directory: the deterministic action to play instead of the run's own "
+                         "(TrainConfig.deterministic_action; 'mean' needs the discrete head)")
     ap.add_argument("--run-seed", type=int, default=0, help="for a run directory: which of its seeds to evaluate")
     ap.add_argument("--all-seeds", action="store_true",
                     help="for a run directory: evaluate every seed (mode and sampled) and record them in its "
@@ -96,6 +101,8 @@ def evaluate_run_dir(ap, args) -> int:
                  "it takes no --sample, --checkpoint best or --run-seed")
     try:
         cfg = runs.load_config(args.map)  # a bad config.json or --run-seed stops here, before any compile
+        if args.deterministic_action is not None:
+            cfg = dataclasses.replace(cfg, deterministic_action=args.deterministic_action)
         if not 0 <= args.run_seed < cfg.n_seeds:
             raise ValueError(f"--run-seed {args.run_seed} is out of range: the run has {cfg.n_seeds} seed(s), "
                              f"so it is in [0, {cfg.n_seeds - 1}]")
@@ -107,7 +114,7 @@ def evaluate_run_dir(ap, args) -> int:
                 print(json.dumps({"run": args.map, "episodes": args.episodes, **one}))
             return 0
         res = [evaluation.evaluate_saved_run(args.map, args.episodes, args.checkpoint, not args.sample,
-                                             args.run_seed)]
+                                             args.run_seed, args.deterministic_action)]
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         return cli.fail(e)
     if args.with_scripted:  # the scripted armies the map has: blob, and its reference where it has one

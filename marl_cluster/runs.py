@@ -251,9 +251,11 @@ def _trainer(cfg, make_train):
     return _TRAINERS[cfg]
 
 
-def load_run(run_dir: str, which: str = "latest"):
+def load_run(run_dir: str, which: str = "latest", deterministic_action: str | None = None):
     """(config, trainer, train state with a leading seed axis, update) of a run directory's `latest`
     or `best` checkpoint, on this process's first device whatever layout it was saved from.
+    `deterministic_action` ("mode" or "mean") replaces the run's own (`TrainConfig`), which changes
+    what its deterministic policy plays and nothing it learned.
     ValueError for a directory that holds no readable run; FileNotFoundError / RuntimeError for a
     missing or unreadable checkpoint."""
     import jax
@@ -264,6 +266,8 @@ def load_run(run_dir: str, which: str = "latest"):
     if which not in ("latest", "best"):
         raise ValueError(f"checkpoint must be 'latest' or 'best', got {which!r}")
     cfg = load_config(run_dir)
+    if deterministic_action is not None:
+        cfg = dataclasses.replace(cfg, deterministic_action=deterministic_action)
     trainer = _trainer(cfg, make_train)
     like = jax.eval_shape(jax.vmap(trainer.init), jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds))
     one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
