@@ -348,8 +348,8 @@ class TrainConfig:
     # the Dense output itself, so the mode reaches any point of (-1, 1); s = 3 tanh(raw / 3), so the
     # pre-tanh std stays within (0.05, 3.05), bounded both ways with a gradient everywhere.
     # "discrete": each action component is drawn from its own categorical over `action_bins`
-    # evenly spaced values of [-1, 1] (agents.distributions), so the mode is the most probable
-    # move and the samples converge on it as the policy sharpens.
+    # evenly spaced values of [-1, 1] (agents.distributions); while it is broad its mode lags its
+    # samples, so see deterministic_action.
     head: str = "tanh"
     action_bins: int = 5  # values per action component with head="discrete" (odd: 0 is one)
     # The deterministic policy that evaluations and the stop check play ("mode" in eval.json and

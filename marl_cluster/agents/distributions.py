@@ -9,8 +9,9 @@ learner changes.
 
 Why: a tanh-Gaussian's mode and its samples can behave very differently (docs/training.md: on
 defense the mode won 79-84 % where the samples won 88-95 %), and its entropy bonus keeps the
-Gaussian broad. A categorical's mode is its most probable value, and as it sharpens the samples
-become the mode. Discretising each axis of a continuous action, rather than enumerating the joint
+Gaussian broad. A categorical can sharpen as far as the returns push it, and its entropy is exact.
+(Measured on defense, a still-broad categorical's mode lagged its samples too; its `mean` did not:
+docs/training.md.) Discretising each axis of a continuous action, rather than enumerating the joint
 grid, is the scheme of Tang and Agrawal (2020), "Discretizing continuous action space for
 on-policy optimization", who found it learns faster than the Gaussian under PPO.
 
@@ -41,14 +42,15 @@ class FactorizedCategorical:
         """[n_bins] the action value of each bin, evenly spaced from -1 to 1."""
         return jnp.linspace(-1.0, 1.0, self.n_bins)
 
-    def _log_probs(self, logits):  # [..., D * n_bins] -> [..., D, n_bins], normalised per component
-        shaped = logits.reshape(logits.shape[:-1] + (self.event_size, self.n_bins))
-        return jax.nn.log_softmax(shaped, axis=-1)
+    def _per_component(self, logits):  # [..., D * n_bins] -> [..., D, n_bins]
+        return logits.reshape(logits.shape[:-1] + (self.event_size, self.n_bins))
+
+    def _log_probs(self, logits):  # [..., D, n_bins], normalised per component
+        return jax.nn.log_softmax(self._per_component(logits), axis=-1)
 
     def sample_no_postprocessing(self, logits, key):
         """[..., D] int32: one bin per component."""
-        shaped = logits.reshape(logits.shape[:-1] + (self.event_size, self.n_bins))
-        return jax.random.categorical(key, shaped, axis=-1).astype(jnp.int32)
+        return jax.random.categorical(key, self._per_component(logits), axis=-1).astype(jnp.int32)
 
     def postprocess(self, raw):
         """Bin indices [..., D] -> action values [..., D] in [-1, 1]."""
