@@ -237,42 +237,83 @@ def test_other_decompositions_step(decomposition):
 
 
 def test_brax_training_wrappers_drive_the_env():
-    """brax's vmap + episode + auto-reset wrappers around the adapter: with a 40-step cap, every
-    battle is done exactly when it reaches 40 steps (or earlier, if its battle ends: then a win,
-    loss or time-out is reported), `truncation` marks the capped ones, and the step after a done
-    starts from the reset state (tick 0) while a running battle has advanced 8 ticks a step."""
+    """brax's vmap + episode + auto-reset wrappers (`training.wrap`, a 35-step cap) around the
+    adapter, against `ClusterEnv` stepped by hand with the adapter's keys: battle 0 walks east and
+    wins, battle 1 walks away west and is capped at 35 steps, battle 2 starts 5 decisions before its time
+    limit and times out, then fights. Every step the rewards, dones, win/loss/time-out metrics and battle
+    states are the env's own (with brax's cap added, marked as `truncation`); after every done
+    the battle is back at its first reset state; and brax's per-episode sum of rewards and length
+    (`episode_metrics`) are the env's return and length. The counts of env-ended and capped
+    episodes are checked against the env's, and each kind must occur."""
     from brax.envs.wrappers import training
 
     from marl_cluster.env import make_brax_env
 
-    cfg = EnvConfig(sim=SimConfig(map="defense"), k=3, resolution=8)
+    cfg = EnvConfig(sim=SimConfig(map="skirmish"), k=2, resolution=8, approach_shaping=0.0)
     base = make_brax_env(cfg)
-    env = training.wrap(base, episode_length=40)
-    assert base.action_size == 6 and base.observation_size["world"] == (8, 8, 2)
-    n = 3
-    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
+    cap, n, n_steps = 35, 3, 75
+    env = training.wrap(base, episode_length=cap)
+    assert base.action_size == 4 and base.observation_size["world"] == (8, 8, 2)
+    ref_env, params = ClusterEnv(cfg), base.params
+    limit, fs = ref_env.scenario.params.time_limit, cfg.sim.frame_skip
+    assert limit // fs > cap  # an army that keeps away is capped before it times out
+
+    rngs = jax.random.split(jax.random.PRNGKey(0), n)
+    state = jax.jit(env.reset)(rngs)
+    # battle 2 (and what brax holds as its current battle) starts near the time limit
+    late = state.pipeline_state.battle.tick.at[2].set(limit - 5 * fs)
+    state = state.replace(pipeline_state=state.pipeline_state.replace(
+        battle=state.pipeline_state.battle.replace(tick=late)))
     step = jax.jit(env.step)
 
-    def policy(t):
-        return jnp.sin(jnp.arange(n * env.action_size, dtype=jnp.float32).reshape(n, -1) + t)
+    # the reference: the adapter's key handling (rng, key = split(rng) on reset and on every step)
+    split = jax.vmap(jax.random.split)
+    keys = split(rngs)
+    ref_rng = keys[:, 0]
+    _, first = jax.vmap(ref_env.reset, in_axes=(0, None))(keys[:, 1], params)
+    ref = first.replace(battle=first.battle.replace(tick=late))
+    ref_step = jax.jit(jax.vmap(ref_env.step_env, in_axes=(0, 0, 0, None)))
 
+    actions = np.zeros((n, ref_env.n_groups, 2), np.float32)
+    actions[0, :, 0] = 1.0  # east, at the holding enemies
+    actions[1, :, 0] = -1.0  # west, out of their reach
     since = np.zeros(n, int)
-    n_done = np.zeros(n, int)
-    for t in range(90):
-        state = step(state, policy(t))
+    env_ended = np.zeros(n, int)
+    capped = np.zeros(n, int)
+    timeouts = np.zeros(n, int)
+    for t in range(n_steps):
+        state = step(state, jnp.asarray(actions.reshape(n, -1)))
+        keys = split(ref_rng)
+        ref_rng = keys[:, 0]
+        _, ref, r, d, info = ref_step(keys[:, 1], ref, jnp.asarray(actions), params)
+        d = np.asarray(d)
         since += 1
-        done = np.asarray(state.done) > 0
-        ended = sum(np.asarray(state.metrics[m]) for m in ("win", "loss", "timeout")) > 0
-        np.testing.assert_array_equal(done, ended | (since == 40), err_msg=f"step {t}")
-        np.testing.assert_array_equal(np.asarray(state.info["truncation"]) > 0, done & ~ended)
-        tick = np.asarray(state.pipeline_state.battle.tick)
-        np.testing.assert_array_equal(tick, np.where(done, 0, 8 * since))
+        cut = (since == cap) & ~d
+        done = d | cut
+        np.testing.assert_array_equal(np.asarray(state.done) > 0, done, err_msg=f"step {t}")
+        np.testing.assert_array_equal(np.asarray(state.info["truncation"]) > 0, cut, err_msg=f"step {t}")
+        np.testing.assert_allclose(np.asarray(state.reward), np.asarray(r), rtol=1e-5, atol=1e-6)
+        for m in ("win", "loss", "timeout"):
+            np.testing.assert_array_equal(np.asarray(state.metrics[m]) > 0, np.asarray(getattr(info, m)))
+        ep = state.info["episode_metrics"]
+        np.testing.assert_allclose(np.asarray(ep["sum_reward"])[done], np.asarray(info.episode_return)[done],
+                                   rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(ep["length"])[done], np.asarray(info.episode_length)[done])
+        # the env's own auto-reset, done by hand: back to the first state where brax says done
+        ref = jax.tree_util.tree_map(lambda a, b, m=done: jnp.where(m.reshape((n,) + (1,) * (a.ndim - 1)), a, b),
+                                     first, ref)
+        for a, b in zip(jax.tree_util.tree_leaves(state.pipeline_state), jax.tree_util.tree_leaves(ref)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5, err_msg=f"step {t}")
         for leaf in jax.tree_util.tree_leaves(state.obs):
             assert np.isfinite(np.asarray(leaf)).all()
-        n_done += done
+        env_ended += d
+        capped += cut
+        timeouts += np.asarray(info.timeout)
         since[done] = 0
-    assert (n_done >= 2).all()  # 90 steps hold two caps
-    assert state.obs["local"].shape == (n, 3, 8, 8, 1)
+    assert env_ended[0] >= 2 and capped[0] == 0  # battle 0 wins again and again, inside the cap
+    assert env_ended[1] == 0 and capped[1] == n_steps // cap  # battle 1 is only ever capped
+    assert timeouts[2] == 1 and timeouts[:2].sum() == 0  # battle 2 timed out once, then fought from its first state
+    assert state.obs["local"].shape == (n, 2, 8, 8, 1)
 
 
 def test_terrain_channel_adds_the_ridge_and_changes_nothing_else(env):
