@@ -2,6 +2,7 @@
 
     python -m benchmarks.env_throughput                  # every map, batches 256 1024 4096
     python -m benchmarks.env_throughput --maps flat --batches 1024 --devices 1 2 --json
+    python -m benchmarks.env_throughput --maps hill --jaxmarl   # the JaxMARL adapter's step against ours
 
 A world step is one battle advanced one tick. Each configuration runs in a fresh subprocess, so
 its compile time and peak RSS are its own. On a CPU each core is exposed as an XLA device and the
@@ -149,12 +150,76 @@ def measure_decision(map_name: str, batch: int, devices: int, resolution: int, k
     return row
 
 
+def measure_jaxmarl(map_name: str, batch: int, devices: int, resolution: int, k: int, frame_skip: int,
+                    repeats: int, chunk: int) -> dict:
+    """Time the JaxMARL adapter's step (`compat.jaxmarl`, discrete actions, its own auto-reset and
+    flat observations) against `ClusterEnv.step` given the same group actions, on `batch` battles."""
+    from marl_cluster import parallel
+
+    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks.common import peak_rss_mb, time_compiled
+    from marl_cluster.compat.jaxmarl import COMPASS, JaxMARLClusterEnv, JaxMARLConfig
+    from marl_cluster.config import EnvConfig, SimConfig
+
+    try:
+        sim = SimConfig(map=map_name, n_battles=batch, n_enemies=45, frame_skip=frame_skip)
+        adapter = JaxMARLClusterEnv(JaxMARLConfig(EnvConfig(sim=sim, k=k, resolution=resolution)))
+    except ValueError:  # a map too small for 45 enemies runs at its own enemy count
+        sim = SimConfig(map=map_name, n_battles=batch, frame_skip=frame_skip)
+        adapter = JaxMARLClusterEnv(JaxMARLConfig(EnvConfig(sim=sim, k=k, resolution=resolution)))
+    env, params = adapter.base, adapter.params
+    devs = parallel.resolve_devices(devices)
+    parallel.check_divisible("batch", batch, len(devs))
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    _, state = jax.jit(jax.vmap(adapter.reset))(keys)
+    # [B, G] compass moves that change with the battle and the group, and the same as group actions
+    moves = (jnp.arange(batch)[:, None] + jnp.arange(env.n_groups)[None, :]) % len(COMPASS)
+    compass = jnp.asarray(COMPASS)
+
+    def ours(state, keys, moves):
+        step = jax.vmap(lambda a: env.step(a[0], a[1], compass[a[2]], params))
+        out = parallel.in_chunks(step, (keys, state, moves), chunk)
+        return out[1], out[0]
+
+    def theirs(state, keys, moves):
+        def one(a):
+            key, s, m = a
+            return adapter.step(key, s, {ag: m[i] for i, ag in enumerate(adapter.agents)})
+
+        out = parallel.in_chunks(jax.vmap(one), (keys, state, moves), chunk)
+        return out[1], out[0]
+
+    row = {"map": map_name, "batch": batch, "allies": env.scenario.n_allies, "enemies": env.scenario.n_enemies,
+           "devices": len(devs), "k": k, "resolution": resolution, "frame_skip": frame_skip}
+    times = {}
+    for name, fn in (("ours", ours), ("jaxmarl", theirs)):
+        f = jax.jit(parallel.over_devices(fn, devs, n_args=3))
+        t0 = time.perf_counter()
+        c = f.lower(state, keys, moves).compile()
+        row[f"compile_{name}_s"] = time.perf_counter() - t0
+        times[name], _ = time_compiled(lambda c=c: c(state, keys, moves), repeats)
+        row[f"{name}_decisions_per_s"] = batch / times[name]
+    row["jaxmarl_over_ours"] = times["jaxmarl"] / times["ours"]
+    row["peak_rss_mb"] = peak_rss_mb()
+    return row
+
+
 DECISION_COLUMNS = [
     ("map", ""), ("batch", "d"), ("devices", "d"), ("k", "d"), ("resolution", "d"),
     ("decisions_per_s", ",.0f"), ("world_steps_per_s", ",.0f"), ("cluster_observe_over_physics", ".2f"),
     ("compile_s", ".1f"), ("peak_rss_mb", ".0f"),
 ]
 # the decision step's obs is returned, so it is timed with both rasterisations (step and auto-reset)
+JAXMARL_COLUMNS = [
+    ("map", ""), ("batch", "d"), ("devices", "d"), ("k", "d"), ("resolution", "d"),
+    ("ours_decisions_per_s", ",.0f"), ("jaxmarl_decisions_per_s", ",.0f"), ("jaxmarl_over_ours", ".2f"),
+    ("compile_jaxmarl_s", ".1f"), ("peak_rss_mb", ".0f"),
+]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,14 +235,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="one JSON object per configuration")
     ap.add_argument("--decision", action="store_true",
                     help="time the decision-level env step (cluster + observe + physics) instead")
-    ap.add_argument("--resolutions", nargs="+", type=int, default=[32, 84], help="image sizes (--decision)")
-    ap.add_argument("--k", type=int, default=4, help="groups (--decision)")
+    ap.add_argument("--jaxmarl", action="store_true",
+                    help="time the JaxMARL adapter's step (compat.jaxmarl, discrete actions) against the "
+                         "decision-level env's own; needs the jaxmarl extra")
+    ap.add_argument("--resolutions", nargs="+", type=int, default=[32, 84],
+                    help="image sizes (--decision, --jaxmarl)")
+    ap.add_argument("--k", type=int, default=4, help="groups (--decision, --jaxmarl)")
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
     args = ap.parse_args(argv)
     if args.one:
         parts = args.one.split(",")
         m, b, d = parts[0], int(parts[1]), int(parts[2])
-        if len(parts) == 4:
+        if len(parts) == 5:  # m,b,d,r,jaxmarl
+            row = measure_jaxmarl(m, b, d, int(parts[3]), args.k, args.frame_skip, args.repeats, args.chunk)
+        elif len(parts) == 4:
             row = measure_decision(m, b, d, int(parts[3]), args.k, args.frame_skip, args.repeats, args.chunk)
         else:
             row = measure(m, b, d, args.chunk, args.ticks, args.frame_skip, args.repeats)
@@ -191,13 +262,22 @@ def main(argv: list[str] | None = None) -> int:
     for b in args.batches:
         if b < 1:
             ap.error(f"--batches must be positive, got {b}")
-    extra = args.resolutions if args.decision else [None]
-    columns = DECISION_COLUMNS if args.decision else COLUMNS
-    configs = [f"{m},{b},{d}" + (f",{r}" if r else "")
+    if args.decision and args.jaxmarl:
+        ap.error("--decision and --jaxmarl time different things; give one of them")
+    if args.jaxmarl:
+        import importlib.util
+
+        if importlib.util.find_spec("jaxmarl") is None:
+            ap.error("--jaxmarl needs JaxMARL, the optional extra: pip install -e '.[jaxmarl]' (Python >= 3.11)")
+    extra = args.resolutions if (args.decision or args.jaxmarl) else [None]
+    columns = JAXMARL_COLUMNS if args.jaxmarl else DECISION_COLUMNS if args.decision else COLUMNS
+    tail = ",jaxmarl" if args.jaxmarl else ""
+    configs = [f"{m},{b},{d}" + (f",{r}{tail}" if r else "")
                for m in args.maps for b in args.batches for d in args.devices for r in extra]
     flags = ["--k", str(args.k), "--chunk", str(args.chunk), "--ticks", str(args.ticks),
              "--frame-skip", str(args.frame_skip), "--repeats", str(args.repeats)]
-    if run_grid("benchmarks.env_throughput", configs, flags, columns, args.json, "world_steps_per_s") is None:
+    headline = "jaxmarl_decisions_per_s" if args.jaxmarl else "world_steps_per_s"
+    if run_grid("benchmarks.env_throughput", configs, flags, columns, args.json, headline) is None:
         return 1
     return 0
 
