@@ -50,10 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override any config field")
     ap.add_argument("--target-win-rate", type=float, default=0.9,
                     help="stop early once every seed's win rate over a chunk reaches this (>1: never)")
-    ap.add_argument("--stop-check-episodes", type=int, default=0,
-                    help="before stopping early, every seed's mode must reach --target-win-rate too over this "
-                         "many evaluation battles (500 shares the final evaluation's compile; 0, the default: "
-                         "judge by the training win rate alone)")
+    # why on by default: a chunk's training win rate (half its battles in the spawn curriculum,
+    # sampled actions) overstates the deterministic policy's from the usual spawn (issue 13)
+    ap.add_argument("--stop-check-episodes", type=int, default=500,
+                    help="before stopping early, every seed's deterministic policy (TrainConfig."
+                         "deterministic_action) must reach --target-win-rate too over this many evaluation "
+                         "battles from the usual spawn (default 500, which shares the final evaluation's "
+                         "compile; 0: judge by the training win rate alone)")
     ap.add_argument("--eval-episodes", type=int, default=1000)
     ap.add_argument("--no-gif", action="store_true")
     ap.add_argument("--max-chunks", type=int, default=None,

@@ -326,7 +326,10 @@ class TrainConfig:
     total_steps: int = 3_000_000  # environment decisions (battles x decisions) to train for
     n_epochs: int = 4
     n_minibatches: int = 4
-    lr: float = 3e-4
+    # lr 1e-3 and ent_coef 0.001 go with the discrete head (issue 13): with 3e-4 and 0.01 the
+    # categoricals stayed near uniform when training first passed the target, and their mode lost
+    # (docs/training.md, "A learner that wins: the defaults of issue 13")
+    lr: float = 1e-3
     anneal_lr: bool = True  # False: a constant learning rate, whatever lr_schedule says
     # How the learning rate falls (with anneal_lr). "anneal_total" (today's): linearly to 0 over
     # total_steps, so the same seed at two budgets sees two learning rates at the same update and
@@ -339,18 +342,18 @@ class TrainConfig:
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     vf_coef: float = 0.5
-    ent_coef: float = 0.01
+    ent_coef: float = 0.001
     max_grad_norm: float = 0.5
-    # The actor's output layer (agents.networks.ActorCritic), read as brax's tanh-Gaussian
-    # (move = tanh(N(loc, softplus(s) + 0.001))). "tanh" (today's): Dense + tanh, so loc and s lie in
+    # The actor's output layer (agents.networks.ActorCritic). "discrete" (the default since issue
+    # 13): each action component is drawn from its own categorical over `action_bins` evenly
+    # spaced values of [-1, 1] (agents.distributions); while it is broad its mode lags its
+    # samples, so see deterministic_action. The others are read as brax's tanh-Gaussian
+    # (move = tanh(N(loc, softplus(s) + 0.001))). "tanh" (the default before): Dense + tanh, so loc and s lie in
     # [-1, 1]: the mode tanh(loc) never exceeds tanh(1) = 0.76 (a group cannot be sent the full
     # action_scale by the mode), and the pre-tanh std stays within [0.31, 1.31]. "linear": loc is
     # the Dense output itself, so the mode reaches any point of (-1, 1); s = 3 tanh(raw / 3), so the
     # pre-tanh std stays within (0.05, 3.05), bounded both ways with a gradient everywhere.
-    # "discrete": each action component is drawn from its own categorical over `action_bins`
-    # evenly spaced values of [-1, 1] (agents.distributions); while it is broad its mode lags its
-    # samples, so see deterministic_action.
-    head: str = "tanh"
+    head: str = "discrete"
     action_bins: int = 5  # values per action component with head="discrete" (odd: 0 is one)
     # The deterministic policy that evaluations and the stop check play ("mode" in eval.json and
     # the acceptance table). "mode": the distribution's most probable action. "mean" (head
@@ -474,14 +477,23 @@ def _tuples(value):
     return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
 
 
+# TrainConfig fields added after runs were already being written, with the behaviour those runs had
+_ABSENT_FROM_OLDER_RUNS = {"head": "tanh", "action_bins": 5, "deterministic_action": "mode",
+                           "lr_schedule": "anneal_total", "discount_shaping": False}
+
+
 def train_config_from_dict(d: dict) -> TrainConfig:
     """Inverse of `config_to_dict` for a `TrainConfig`. Fields absent from `d` (an older run's
-    config.json) take today's defaults; unknown fields raise a ValueError naming them.
+    config.json) take the behaviour the code had before they existed (`_ABSENT_FROM_OLDER_RUNS`)
+    or, for the rest, today's defaults; unknown fields raise a ValueError naming them.
 
     Older config.json files stored the preset's image resolution as `env.resolution`; a value
     equal to the preset's reads back as None (the preset's), so it compares equal to a new one.
     """
     top = _fields_of(TrainConfig, d, "config")
+    # a field that did not exist when the run was written means what the code did then, not
+    # today's default (an older run's checkpoint has a tanh-Gaussian head whatever the default is)
+    top = {**_ABSENT_FROM_OLDER_RUNS, **top}
     env = _fields_of(EnvConfig, top.get("env", {}), "config 'env'")
     sim = _fields_of(SimConfig, env.get("sim", {}), "config 'env.sim'")
     env["sim"] = SimConfig(**sim)

@@ -295,14 +295,15 @@ def test_the_deterministic_action_is_the_mode_or_the_mean():
         np.testing.assert_allclose(got, getattr(tr.parts.dist, expect)(logits), atol=1e-6)
         assert np.abs(np.asarray(tr.parts.dist.mode(logits) - tr.parts.dist.mean(logits))).max() > 0.05
     with pytest.raises(ValueError, match="deterministic_action='mean' needs head='discrete'"):
-        tiny_config(deterministic_action="mean")
+        tiny_config(head="tanh", deterministic_action="mean")
 
 
 def test_the_trainers_head_follows_the_envs_action_size(monkeypatch):
     """make_parts sizes the network's head and brax's distribution from ClusterEnv.action_shape."""
     from marl_cluster.env import ClusterEnv
 
-    assert train.make_parts(tiny_config()).dist.param_size == 4
+    assert train.make_parts(tiny_config()).dist.param_size == 10  # the default discrete head: 2 x 5 bins
+    assert train.make_parts(tiny_config(head="tanh")).dist.param_size == 4  # brax's loc and scale, 2 each
     monkeypatch.setattr(ClusterEnv, "action_shape", property(lambda self: (self.n_groups, 3)))
     parts = train.make_parts(tiny_config(head="linear"))
     assert parts.net.action_dim == 3 and parts.net.head == "linear" and parts.dist.param_size == 6
@@ -423,7 +424,10 @@ def test_the_update_sees_the_rollouts_policy(buffer, options, head):
 
 def test_one_optimiser_step_lowers_the_loss(tiny):
     tr, state, batch, _ = tiny
-    parts = tr.parts
+    # Adam's first step moves every weight by about lr whatever its gradient's size, so a default-
+    # sized step overshoots on this 8-battle minibatch (the loss rose from -0.003 to 0.108 at 1e-3
+    # and to 0.007 at 3e-4); the gradient's direction is checked with a small step instead
+    parts = train.make_parts(dataclasses.replace(tr.parts.config, lr=1e-5))
     mb = jax.tree_util.tree_map(lambda a: a[0], train.minibatches(parts, batch, jax.random.PRNGKey(2)))
     learner = train.LearnerState(params=state.params, batch_stats=state.batch_stats, opt_state=state.opt_state,
                                  key=jax.random.PRNGKey(3))

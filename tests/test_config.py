@@ -177,7 +177,10 @@ def test_an_old_run_directorys_config_still_loads():
     assert cfg.env.resolution is None and cfg.resolved_env.resolution == 32  # the preset's, read back as such
     from marl_cluster.env import default_train_config
 
-    assert cfg == default_train_config("hill", "fast")  # what today's defaults give for the same run
+    # what today's defaults give for the same run, less the learner defaults changed since (issue
+    # 13), which the old file stores (lr, ent_coef) or reads back as they were (head)
+    then = dataclasses.replace(default_train_config("hill", "fast"), head="tanh", lr=3e-4, ent_coef=0.01)
+    assert cfg == then
     # an older one still, from before kmeans_inits, terrain_channel and spawn_spread existed
     older = json.loads(json.dumps(OLD_CONFIG))
     for f in ("kmeans_inits", "terrain_channel", "spawn_spread"):
@@ -297,14 +300,17 @@ def test_map_dependent_checks_run_where_the_scenario_is_built():
 
 
 # ------------------------------------------------------------------------------------ learner options
-def test_learner_options_default_to_todays_behaviour():
-    """Each learner option under test (issue 13) is off by default, so an old run's config reads
-    back as it trained and the published results stand."""
+def test_learner_defaults_and_an_old_runs_config():
+    """The learner's defaults since issue 13 (a discrete head, lr 1e-3, ent_coef 0.001); the other
+    options under test stay off. An old run's config.json, written before `head` and the other
+    options existed, reads back as it trained (a tanh head), whatever today's defaults are."""
     t = TrainConfig()
+    assert (t.head, t.action_bins, t.deterministic_action, t.lr, t.ent_coef) == ("discrete", 5, "mode", 1e-3, 1e-3)
     assert (t.env.time_in_obs, t.env.shaping_gamma) == (False, None)
-    assert (t.head, t.lr_schedule, t.anneal_lr, t.discount_shaping) == ("tanh", "anneal_total", True, False)
+    assert (t.lr_schedule, t.anneal_lr, t.discount_shaping) == ("anneal_total", True, False)
     old = train_config_from_dict(json.loads(json.dumps(OLD_CONFIG)))
-    assert old.env.time_in_obs is False and old.env.shaping_gamma is None and old.head == "tanh"
+    assert old.env.time_in_obs is False and old.env.shaping_gamma is None
+    assert (old.head, old.deterministic_action, old.lr, old.ent_coef) == ("tanh", "mode", 3e-4, 0.01)
     assert old.resolved_env.shaping_gamma is None
 
 
