@@ -3,6 +3,7 @@
     python -m benchmarks.env_throughput                  # every map, batches 256 1024 4096
     python -m benchmarks.env_throughput --maps flat --batches 1024 --devices 1 2 --json
     python -m benchmarks.env_throughput --maps hill --jaxmarl   # the JaxMARL adapter's step against ours
+    python -m benchmarks.env_throughput --vs-smax --batches 256 1024   # JaxMARL's SMAX beside ours, same run
 
 A world step is one battle advanced one tick. Each configuration runs in a fresh subprocess, so
 its compile time and peak RSS are its own. On a CPU each core is exposed as an XLA device and the
@@ -209,6 +210,101 @@ def measure_jaxmarl(map_name: str, batch: int, devices: int, resolution: int, k:
     return row
 
 
+def measure_vs_smax(batch: int, devices: int, ticks: int, repeats: int, chunk: int) -> dict:
+    """Flat 45 v 45 Stalkers here and in JaxMARL's SMAX, `batch` battles each, timed in turn.
+
+    Ours: the scripted blob against the map's enemies, `frame_skip` 8 (`measure`). SMAX:
+    `HeuristicEnemySMAX` with a `Scenario` of 45 + 45 Stalkers (unit type 2) on a 64 x 64 map, each
+    ally's action drawn uniformly from its `get_avail_actions`, each env step 8 world steps of 1/16
+    s. Both are vmapped over the same battles, scanned, jitted and sharded over the same devices, and
+    timed in alternating rounds. Reported in world ticks per second and in game seconds simulated
+    per second, since the two simulators' ticks differ in length.
+    """
+    from marl_cluster import parallel
+
+    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    import statistics
+    import time
+
+    import jax
+    import jax.numpy as jnp
+    import jaxmarl
+    from jaxmarl.environments.smax import Scenario
+
+    from benchmarks.common import peak_rss_mb
+    from marl_cluster.sim import maps, rollout, scripted
+
+    devs = parallel.resolve_devices(devices)
+    parallel.check_divisible("batch", batch, len(devs))
+    frame_skip = 8
+    n_dec = max(1, ticks // frame_skip)
+
+    scenario = maps.make_scenario("flat", 45, 45)
+    controller = scripted.get_controller("blob", "flat")
+
+    def ours(state):
+        def body(s, _):
+            return rollout.batched_decision_step(s, scenario, controller, frame_skip, chunk)[0], None
+
+        return jax.lax.scan(body, state, None, length=n_dec)[0]
+
+    stalkers = Scenario(unit_types=jnp.full((90,), 2, jnp.uint8), num_allies=45, num_enemies=45,
+                        smacv2_position_generation=False, smacv2_unit_type_generation=False)
+    smax = jaxmarl.make("HeuristicEnemySMAX", scenario=stalkers, map_width=64, map_height=64)
+    smax_ticks = smax.world_steps_per_env_step
+    n_smax = max(1, ticks // smax_ticks)
+
+    def smax_one(key, state):
+        def body(c, _):
+            key, st = c
+            key, k_act, k_step = jax.random.split(key, 3)
+            avail = smax.get_avail_actions(st)
+            ks = jax.random.split(k_act, smax.num_allies)
+            acts = {a: jax.random.categorical(ks[i], jnp.log(avail[a].astype(jnp.float32)))
+                    for i, a in enumerate(smax.agents)}
+            _, st, _, _, _ = smax.step(k_step, st, acts)
+            return (key, st), None
+
+        return jax.lax.scan(body, (key, state), None, length=n_smax)[0][1]
+
+    def theirs(keys, states):
+        return parallel.in_chunks(jax.vmap(lambda a: smax_one(*a)), (keys, states), chunk)
+
+    our_state = rollout.reset_batch(jax.random.PRNGKey(0), scenario, batch)
+    keys = jax.random.split(jax.random.PRNGKey(1), batch)
+    _, smax_state = jax.jit(jax.vmap(smax.reset))(keys)
+    f_ours = jax.jit(parallel.over_devices(ours, devs)).lower(our_state).compile()
+    f_smax = jax.jit(parallel.over_devices(theirs, devs, n_args=2)).lower(keys, smax_state).compile()
+    runs = {"ours": lambda: f_ours(our_state), "smax": lambda: f_smax(keys, smax_state)}
+    for f in runs.values():
+        jax.block_until_ready(f())
+    times = {name: [] for name in runs}
+    for r in range(repeats):
+        for name in (("ours", "smax") if r % 2 == 0 else ("smax", "ours")):
+            t0 = time.perf_counter()
+            jax.block_until_ready(runs[name]())
+            times[name].append(time.perf_counter() - t0)
+    t_ours, t_smax = statistics.median(times["ours"]), statistics.median(times["smax"])
+    ours_ticks = batch * n_dec * frame_skip / t_ours
+    smax_ticks_s = batch * n_smax * smax_ticks / t_smax
+    ours_game = ours_ticks * scenario.params.dt
+    smax_game = smax_ticks_s * smax.time_per_step
+    return {
+        "batch": batch, "devices": len(devs), "units": "45 v 45 Stalkers",
+        "ours_world_steps_per_s": ours_ticks, "smax_world_steps_per_s": smax_ticks_s,
+        "ratio_world_steps": ours_ticks / smax_ticks_s,
+        "ours_game_s_per_s": ours_game, "smax_game_s_per_s": smax_game, "ratio_game_s": ours_game / smax_game,
+        "ours_tick_s": scenario.params.dt, "smax_tick_s": smax.time_per_step,
+        "ours_times_s": times["ours"], "smax_times_s": times["smax"], "peak_rss_mb": peak_rss_mb(),
+    }
+
+
+SMAX_COLUMNS = [
+    ("batch", "d"), ("devices", "d"), ("ours_world_steps_per_s", ",.0f"), ("smax_world_steps_per_s", ",.0f"),
+    ("ratio_world_steps", ".1f"), ("ours_game_s_per_s", ",.0f"), ("smax_game_s_per_s", ",.0f"),
+    ("ratio_game_s", ".1f"),
+]
+
 DECISION_COLUMNS = [
     ("map", ""), ("batch", "d"), ("devices", "d"), ("k", "d"), ("resolution", "d"),
     ("decisions_per_s", ",.0f"), ("world_steps_per_s", ",.0f"), ("cluster_observe_over_physics", ".2f"),
@@ -238,6 +334,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jaxmarl", action="store_true",
                     help="time the JaxMARL adapter's step (compat.jaxmarl, discrete actions) against the "
                          "decision-level env's own; needs the jaxmarl extra")
+    ap.add_argument("--vs-smax", action="store_true",
+                    help="time JaxMARL's SMAX (HeuristicEnemySMAX, 45 v 45 Stalkers, random available "
+                         "actions) beside flat 45 v 45 in the same process; needs the jaxmarl extra")
     ap.add_argument("--resolutions", nargs="+", type=int, default=[32, 84],
                     help="image sizes (--decision, --jaxmarl)")
     ap.add_argument("--k", type=int, default=4, help="groups (--decision, --jaxmarl)")
@@ -246,7 +345,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.one:
         parts = args.one.split(",")
         m, b, d = parts[0], int(parts[1]), int(parts[2])
-        if len(parts) == 5:  # m,b,d,r,jaxmarl
+        if parts[0] == "smax":  # smax,b,d
+            row = measure_vs_smax(b, d, args.ticks, args.repeats, args.chunk)
+        elif len(parts) == 5:  # m,b,d,r,jaxmarl
             row = measure_jaxmarl(m, b, d, int(parts[3]), args.k, args.frame_skip, args.repeats, args.chunk)
         elif len(parts) == 4:
             row = measure_decision(m, b, d, int(parts[3]), args.k, args.frame_skip, args.repeats, args.chunk)
@@ -262,13 +363,29 @@ def main(argv: list[str] | None = None) -> int:
     for b in args.batches:
         if b < 1:
             ap.error(f"--batches must be positive, got {b}")
-    if args.decision and args.jaxmarl:
-        ap.error("--decision and --jaxmarl time different things; give one of them")
-    if args.jaxmarl:
+    modes = [f for f, on in (("--decision", args.decision), ("--jaxmarl", args.jaxmarl),
+                             ("--vs-smax", args.vs_smax)) if on]
+    if len(modes) > 1:
+        ap.error(f"{' and '.join(modes)} time different things; give one of them")
+    if args.jaxmarl or args.vs_smax:
         import importlib.util
 
         if importlib.util.find_spec("jaxmarl") is None:
-            ap.error("--jaxmarl needs JaxMARL, the optional extra: pip install -e '.[jaxmarl]' (Python >= 3.11)")
+            ap.error(f"{modes[0]} needs JaxMARL, the optional extra: pip install -e '.[jaxmarl]' (Python >= 3.11)")
+    if args.vs_smax:
+        configs = [f"smax,{b},{d}" for b in args.batches for d in args.devices]
+        flags = ["--chunk", str(args.chunk), "--ticks", str(args.ticks), "--repeats", str(args.repeats)]
+        rows = run_grid("benchmarks.env_throughput", configs, flags, SMAX_COLUMNS, args.json,
+                        "ours_world_steps_per_s")
+        if rows is None:
+            return 1
+        if not args.json:
+            best = max(rows, key=lambda r: r["ours_world_steps_per_s"])
+            print(f"at our best batch ({best['batch']}): ours {best['ours_world_steps_per_s']:,.0f} world steps/s, "
+                  f"SMAX {best['smax_world_steps_per_s']:,.0f} in the same run: {best['ratio_world_steps']:.1f}x "
+                  f"({best['ratio_game_s']:.1f}x in game seconds; ticks of {best['ours_tick_s']:.4f} s and "
+                  f"{best['smax_tick_s']:.4f} s)")
+        return 0
     extra = args.resolutions if (args.decision or args.jaxmarl) else [None]
     columns = JAXMARL_COLUMNS if args.jaxmarl else DECISION_COLUMNS if args.decision else COLUMNS
     tail = ",jaxmarl" if args.jaxmarl else ""

@@ -186,3 +186,16 @@ def test_grid_groups_step_with_discrete_actions():
     np.testing.assert_array_equal(np.asarray(s1.battle.pos), np.asarray(r1.battle.pos))
     assert float(rew["group_0"]) == pytest.approx(float(rr), rel=1e-5) and not bool(done["__all__"])
     assert obs["group_0"].shape == (2 * 2 * 3 + 3,)
+
+
+@pytest.mark.slow
+def test_vs_smax_benchmark_times_both_simulators_in_one_run():
+    """`benchmarks.env_throughput --vs-smax` on a tiny batch: both figures, their ratio, and the
+    game-seconds ratio equal to the tick ratio's since both ticks are 1/16 s."""
+    from benchmarks.env_throughput import measure_vs_smax
+
+    row = measure_vs_smax(batch=2, devices=1, ticks=16, repeats=1, chunk=128)
+    assert row["ours_world_steps_per_s"] > 0 and row["smax_world_steps_per_s"] > 0
+    assert row["ratio_world_steps"] == pytest.approx(row["ours_world_steps_per_s"] / row["smax_world_steps_per_s"])
+    assert row["ratio_game_s"] == pytest.approx(
+        row["ratio_world_steps"] * row["ours_tick_s"] / row["smax_tick_s"])
