@@ -226,7 +226,12 @@ def plot_vs_k(summary: list[dict], scripted: dict | None, path: str, map_name: s
 def run_row(run_dir: str) -> dict:
     """One finished `experiments.run` directory (one seed) as a row of the acceptance table: its map
     and seed, decisions, episodes and wall-clock to the first 80 % training window, how it stopped,
-    launch to the end of training, and its evaluation by the mode and sampled (eval.json)."""
+    launch to the end of training, and its evaluation by the mode and sampled (eval.json).
+
+    A run continued with `--resume` has no launch-to-end wall-clock: each launch restarts the
+    chunks' clock (`wall_s` falls back in metrics.csv) and eval.json's launch time is the last
+    launch's. Its wall-clock columns are NaN and `resumed` is True; its decisions, episodes and
+    evaluation stand, since a resume is bit-exact."""
     from marl_cluster.metrics import over_last_episodes
     from marl_cluster.runs import load_config, read_json, read_metrics
 
@@ -239,19 +244,28 @@ def run_row(run_dir: str) -> dict:
     launch = ev.get("launch_to_train_end_s", float("nan"))
     # the time before the first chunk (imports, compiles) is launch minus the chunks' own clock
     before = launch - max(r["wall_s"] for r in rows) if rows else float("nan")
+    walls = [r["wall_s"] for r in sorted(rows, key=lambda r: r["env_steps"])]
+    resumed = any(b < a for a, b in zip(walls, walls[1:]))
+    if resumed:
+        launch = before = float("nan")
     return {
         "run": os.path.basename(os.path.normpath(run_dir)), "map": cfg.env.sim.map, "seed": cfg.seed,
         "decisions": int(max(r["env_steps"] for r in rows)), "stopped": ev.get("stopped", "?"),
         "decisions_to_80": hit["env_steps"] if hit else float("nan"), "episodes_to_80": episodes,
         "wall_to_80_s": hit["wall_s"] + before if hit else float("nan"), "launch_to_train_end_s": launch,
         "mode": ev["win_rate"], "mode_ci95": ev["win_rate_ci95"], "sampled": ev["sampled"]["win_rate"],
-        "episodes": ev["episodes"], "actions": ev.get("actions", "mode"),
+        "episodes": ev["episodes"], "actions": ev.get("actions", "mode"), "resumed": resumed,
     }
 
 
 def _actions_note(row: dict) -> str:
     """' (mean)' where a run's deterministic policy is not the mode (TrainConfig.deterministic_action)."""
     return "" if row.get("actions", "mode") == "mode" else f" ({row['actions']})"
+
+
+def _wall(row: dict, key: str) -> str:
+    """A wall-clock cell: seconds, or why there is none (a resumed run's clock restarted)."""
+    return "– (resumed)" if row.get("resumed") else f"{_fmt(row[key], '.0f')} s"
 
 
 def acceptance_table(run_rows: list[dict]) -> str:
@@ -264,7 +278,7 @@ def acceptance_table(run_rows: list[dict]) -> str:
     lines = [
         f"| {r['run']} | {r['map']} | {r['seed']} | {r['decisions']:,} | {r['stopped']} | "
         f"{_fmt(float(r['decisions_to_80']), ',.0f')} | {_fmt(r['episodes_to_80'], ',.0f')} | "
-        f"{_fmt(r['wall_to_80_s'], '.0f')} s | {_fmt(r['launch_to_train_end_s'], '.0f')} s | "
+        f"{_wall(r, 'wall_to_80_s')} | {_wall(r, 'launch_to_train_end_s')} | "
         f"{r['mode']:.3f} ({r['mode_ci95'][0]:.3f}–{r['mode_ci95'][1]:.3f}){_actions_note(r)} | {r['sampled']:.3f} |"
         for r in run_rows
     ]
@@ -273,7 +287,9 @@ def acceptance_table(run_rows: list[dict]) -> str:
         mine = [r for r in run_rows if r["map"] == m]
         wins = sum(r["mode"] >= 0.9 for r in mine)
         launch = np.array([r["launch_to_train_end_s"] for r in mine], float)
-        median = float(np.nanmedian(launch)) if np.isfinite(launch).any() else float("nan")
+        timed = int(np.isfinite(launch).sum())
+        median = float(np.nanmedian(launch)) if timed else float("nan")
+        over = "" if timed == len(mine) else f" (over the {timed} runs not resumed)"
         text += (f"\n{m}: {wins} of {len(mine)} seeds win >= 90 % by the mode; median launch to the end of "
-                 f"training {_fmt(median, '.0f')} s.")
+                 f"training {_fmt(median, '.0f')} s{over}.")
     return text + "\n"

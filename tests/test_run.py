@@ -378,6 +378,33 @@ def test_the_acceptance_table_reads_a_finished_run(full_run, tmp_path, capsys):
     assert len(err) == 1 and "holds no run" in err[0]
 
 
+def test_the_acceptance_table_gives_a_resumed_run_no_wall_clock(full_run, tmp_path, capsys):
+    """A resumed run's chunk clock restarts (wall_s falls back in metrics.csv) and eval.json's
+    launch time is the last launch's, so its wall-clock cells say so and the map's median leaves
+    it out; its decisions and evaluation still count."""
+    from experiments import acceptance
+    from marl_cluster import summaries
+
+    run_dir = tmp_path / "resumed"
+    shutil.copytree(full_run, run_dir)
+    path = run_dir / "metrics.csv"
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    later = dict(rows[-1], update=str(int(rows[-1]["update"]) + 1),
+                 env_steps=str(int(rows[-1]["env_steps"]) + 64), wall_s="0.5")  # the relaunch's clock
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows + [later])
+    row = summaries.run_row(str(run_dir))
+    assert row["resumed"] and np.isnan(row["launch_to_train_end_s"]) and row["decisions"] == 192
+    assert not summaries.run_row(full_run)["resumed"]
+    assert acceptance.main([full_run, str(run_dir)]) == 0
+    text = capsys.readouterr().out
+    assert "| resumed | hill | 0 | 192 |" in text and "– (resumed) | – (resumed)" in text
+    assert "(over the 1 runs not resumed)" in text
+
+
 # ---- SIGKILL at any moment (tests/kill_worker.py kills its own process at a chosen point)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
