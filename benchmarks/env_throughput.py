@@ -218,7 +218,10 @@ def measure_vs_smax(batch: int, devices: int, ticks: int, repeats: int, chunk: i
     ally's action drawn uniformly from its `get_avail_actions`, each env step 8 world steps of 1/16
     s. Both are vmapped over the same battles, scanned, jitted and sharded over the same devices, and
     timed in alternating rounds. Reported in world ticks per second and in game seconds simulated
-    per second, since the two simulators' ticks differ in length.
+    per second, so that a change of either simulator's tick length cannot flatter the ratio (today
+    both ticks are 1/16 s). SMAX's step resets finished battles; ours keeps a finished battle
+    frozen, which costs the same arithmetic under vmap. SMAX runs at a few thousand world steps/s
+    here, so 4,096 battles take it minutes per timed call.
     """
     from marl_cluster import parallel
 
