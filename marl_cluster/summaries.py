@@ -226,12 +226,15 @@ def plot_vs_k(summary: list[dict], scripted: dict | None, path: str, map_name: s
 def run_row(run_dir: str) -> dict:
     """One finished `experiments.run` directory (one seed) as a row of the acceptance table: its map
     and seed, decisions, episodes and wall-clock to the first 80 % training window, how it stopped,
-    launch to the end of training, and its evaluation by the mode and sampled (eval.json).
+    launch to the end of training, its evaluation by the mode and sampled (eval.json), and the median
+    of its chunks' decisions/s (metrics.csv `steps_per_s`), which says how fast the machine ran it.
 
     A run continued with `--resume` has no launch-to-end wall-clock: each launch restarts the
     chunks' clock (`wall_s` falls back in metrics.csv) and eval.json's launch time is the last
     launch's. Its wall-clock columns are NaN and `resumed` is True; its decisions, episodes and
     evaluation stand, since a resume is bit-exact."""
+    import numpy as np
+
     from marl_cluster.metrics import over_last_episodes
     from marl_cluster.runs import load_config, read_json, read_metrics
 
@@ -255,6 +258,7 @@ def run_row(run_dir: str) -> dict:
         "wall_to_80_s": hit["wall_s"] + before if hit else float("nan"), "launch_to_train_end_s": launch,
         "mode": ev["win_rate"], "mode_ci95": ev["win_rate_ci95"], "sampled": ev["sampled"]["win_rate"],
         "episodes": ev["episodes"], "actions": ev.get("actions", "mode"), "resumed": resumed,
+        "median_steps_per_s": float(np.median([r["steps_per_s"] for r in rows])) if rows else float("nan"),
     }
 
 
@@ -273,13 +277,15 @@ def acceptance_table(run_rows: list[dict]) -> str:
     import numpy as np
 
     head = ("| run | map | seed | decisions | stopped | decisions to 80 % | episodes to 80 % | "
-            "launch to 80 % | launch to end of training | evaluation, mode (95 % interval) | sampled |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "launch to 80 % | launch to end of training | evaluation, mode (95 % interval) | sampled | "
+            "chunks' median decisions/s |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = [
         f"| {r['run']} | {r['map']} | {r['seed']} | {r['decisions']:,} | {r['stopped']} | "
         f"{_fmt(float(r['decisions_to_80']), ',.0f')} | {_fmt(r['episodes_to_80'], ',.0f')} | "
         f"{_wall(r, 'wall_to_80_s')} | {_wall(r, 'launch_to_train_end_s')} | "
-        f"{r['mode']:.3f} ({r['mode_ci95'][0]:.3f}–{r['mode_ci95'][1]:.3f}){_actions_note(r)} | {r['sampled']:.3f} |"
+        f"{r['mode']:.3f} ({r['mode_ci95'][0]:.3f}–{r['mode_ci95'][1]:.3f}){_actions_note(r)} | {r['sampled']:.3f} | "
+        f"{_fmt(r.get('median_steps_per_s', float('nan')), ',.0f')} |"
         for r in run_rows
     ]
     text = head + "\n".join(lines) + "\n"

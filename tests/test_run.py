@@ -368,10 +368,15 @@ def test_the_acceptance_table_reads_a_finished_run(full_run, tmp_path, capsys):
     assert row["mode"] == ev["win_rate"] and row["sampled"] == ev["sampled"]["win_rate"]
     assert row["launch_to_train_end_s"] == ev["launch_to_train_end_s"]
     assert np.isnan(row["decisions_to_80"]) and np.isnan(row["wall_to_80_s"])
+    with open(os.path.join(full_run, "metrics.csv"), newline="") as f:
+        speeds = [float(r["steps_per_s"]) for r in csv.DictReader(f)]
+    assert row["median_steps_per_s"] == pytest.approx(float(np.median(speeds)))
     out = tmp_path / "table.md"
     assert acceptance.main([full_run, "--out", str(out)]) == 0
     text = out.read_text()
     assert text == capsys.readouterr().out and "| full | hill | 0 | 128 |" in text
+    assert text.splitlines()[0].endswith("| chunks' median decisions/s |")
+    assert text.splitlines()[2].endswith(f"| {row['median_steps_per_s']:,.0f} |")
     assert "hill: 0 of 1 seeds win >= 90 % by the mode" in text
     assert acceptance.main([str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
