@@ -55,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stop-check-episodes", type=int, default=500,
                     help="before stopping early, every seed's deterministic policy (TrainConfig."
                          "deterministic_action) must reach --target-win-rate too over this many evaluation "
-                         "battles from the usual spawn (default 500, which shares the final evaluation's "
-                         "compile; 0: judge by the training win rate alone)")
+                         "battles from the usual spawn (default 500, played 100 at a time; a check ends as soon as "
+                         "it cannot pass; 0: judge by the training win rate alone)")
     ap.add_argument("--eval-episodes", type=int, default=1000)
     ap.add_argument("--no-gif", action="store_true")
     ap.add_argument("--max-chunks", type=int, default=None,

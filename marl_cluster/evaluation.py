@@ -82,26 +82,51 @@ def play_in_batches(play: Callable[[jax.Array], dict], episodes: int, batch: int
 Actor = Callable[..., jnp.ndarray]
 
 
-def make_env_play(env, act: Actor, n_battles: int, record: bool = False):
+def eval_devices(n_battles: int) -> list:
+    """The local devices an evaluation of `n_battles` battles is spread over: as many as divide the
+    battles evenly. XLA's CPU backend runs one device's program on one thread, so on one device an
+    evaluation leaves every other core idle (local only: process 0 evaluates alone)."""
+    devices = jax.local_devices()
+    n = len(devices)
+    while n_battles % n:
+        n -= 1
+    return devices[:n]
+
+
+def make_env_play(env, act: Actor, n_battles: int, record: bool = False, devices: list | None = None):
     """A jitted `(variables, key) -> dict of arrays` playing `n_battles` battles of `env` from the
     usual spawn to their end (the time limit at the latest) under `act`: `outcome` [B], `allies_alive`
     [B] and `return` [B] (the task's return, `EnvState.episode_return`, without the approach shaping),
-    and with `record` the battles once per decision: `pos` [T+1, B, U, 2] and `hp` [T+1, B, U]."""
+    and with `record` the battles once per decision: `pos` [T+1, B, U, 2] and `hp` [T+1, B, U].
+
+    With several `devices` (their count must divide `n_battles`) the battle axis is sharded over
+    them and the compiler partitions the program, as the trainer's is; the random bits do not depend
+    on the sharding (JAX's partitionable threefry), so the results are those of one device."""
     params = env.evaluation_params()
     n_dec = env.n_decisions
     na = env.scenario.n_allies
     reset = jax.vmap(env.reset, in_axes=(0, None))
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+    shard = lambda tree: tree  # noqa: E731
+    if devices is not None and len(devices) > 1:
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        from marl_cluster import parallel
+
+        parallel.check_divisible("n_battles", n_battles, len(devices))
+        by_battle = NamedSharding(Mesh(list(devices), (parallel.BATTLE_AXIS,)), PartitionSpec(parallel.BATTLE_AXIS))
+        shard = lambda tree: jax.lax.with_sharding_constraint(tree, by_battle)  # noqa: E731
 
     def run(variables, key):
         k_reset, key = jax.random.split(key)
-        obs, state = reset(jax.random.split(k_reset, n_battles), params)
+        obs, state = shard(reset(jax.random.split(k_reset, n_battles), params))
 
         def body(carry, k):
             obs, state = carry
             k_act, k_env = jax.random.split(k)
             actions = act(variables, obs, state, k_act)
             obs, state, _, _, _ = step(jax.random.split(k_env, n_battles), state, actions, params)
+            obs, state = shard((obs, state))
             b = state.battle
             return (obs, state), ((b.pos, b.health + b.shield) if record else None)
 
@@ -137,10 +162,10 @@ def group_actor(env, policy) -> Actor:
     return act
 
 
-def make_evaluate(trainer, n_episodes: int, deterministic: bool = True):
+def make_evaluate(trainer, n_episodes: int, deterministic: bool = True, devices: list | None = None):
     """`make_env_play` for the trainer's policy: a jitted `(variables, key) -> {outcome,
-    allies_alive, return}` of `n_episodes` battles side by side."""
-    return make_env_play(trainer.env, policy_actor(trainer, deterministic), n_episodes)
+    allies_alive, return}` of `n_episodes` battles side by side (over `devices`)."""
+    return make_env_play(trainer.env, policy_actor(trainer, deterministic), n_episodes, devices=devices)
 
 
 def make_trajectories(trainer, n_episodes: int, deterministic: bool = False):
@@ -264,7 +289,7 @@ def evaluate_groups(map_name: str, episodes: int, k: int | None, stance: str, se
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = group_policy_env(map_name, k, stance)
     n = min(chunk, episodes)
-    play = make_env_play(env, group_actor(env, fn), n)
+    play = make_env_play(env, group_actor(env, fn), n, devices=eval_devices(n))
     t0 = time.perf_counter()
     r = play_in_batches(lambda key: play(None, key), episodes, n, jax.random.PRNGKey(seed))
     out = {"map": map_name, "policy": policy, "k": k, "stance": stance, "seed": seed,
@@ -280,7 +305,7 @@ _PLAYERS: dict = {}  # (trainer id, batch, deterministic) -> (trainer, jitted pl
 def _player(trainer, batch: int, deterministic: bool):
     ident = (id(trainer), batch, deterministic)
     if ident not in _PLAYERS or _PLAYERS[ident][0] is not trainer:
-        _PLAYERS[ident] = (trainer, make_evaluate(trainer, batch, deterministic))
+        _PLAYERS[ident] = (trainer, make_evaluate(trainer, batch, deterministic, eval_devices(batch)))
     return _PLAYERS[ident][1]
 
 
@@ -311,6 +336,37 @@ def evaluate_policy(trainer, state, cfg, episodes: int, deterministic: bool = Tr
     return {"map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": trainer.env.n_groups,
             "seed_index": seed_index, "actions": trainer.config.deterministic_action if deterministic else "sampled",
             **summarize(r["outcome"], r["allies_alive"], r["return"])}
+
+
+CHECK_BATCH = 100  # battles per call of the stop rule's check: fewer than the 500 of an evaluation, so a
+# check that cannot pass stops early, and on 2 CPU devices 5 x 100 battles also ran faster than
+# 1 x 500 (21 s against 25-29 s for defense; docs/performance.md)
+
+
+def reaches_win_rate(trainer, state, cfg, episodes: int, target: float, seed_index: int = 0,
+                     battles: int | None = None, batch: int = CHECK_BATCH) -> dict:
+    """Whether one seed's deterministic policy wins at least `target` of `episodes` battles from
+    the usual spawn (the stop rule's check): the battles are played `batch` at a time, and the
+    check ends as soon as its answer is known, once the wins so far plus every battle still to play
+    fall short of `target`. The answer is the one all `episodes` battles would give; only the
+    battles not needed are skipped. `battles` draws the set as `evaluate_policy` does.
+    Returns {"win_rate": wins / battles played, "episodes": battles played, "reached": bool}."""
+    variables = seed_variables(state, seed_index)
+    batch = min(episodes, batch)
+    play = _player(trainer, batch, True)
+    key = jax.random.PRNGKey(10_000 + cfg.seed)
+    if battles is not None:
+        key = jax.random.fold_in(key, battles + 1)
+    wins = played = 0
+    while played < episodes:
+        key, sub = jax.random.split(key)  # as play_in_batches splits its keys
+        take = min(batch, episodes - played)
+        outcome = np.asarray(jax.device_get(play(variables, sub))["outcome"])[:take]
+        wins += int((outcome == WIN).sum())
+        played += take
+        if (wins + episodes - played) / episodes < target:
+            break
+    return {"win_rate": wins / played, "episodes": played, "reached": played == episodes and wins / episodes >= target}
 
 
 def mode_and_sampled(trainer, state, cfg, episodes: int, seed_index: int = 0) -> dict:

@@ -31,9 +31,9 @@ class RunOptions:
     # target_win_rate over this many evaluation battles from the usual spawn (the training win rate
     # is the sampled policy's, partly from the spawn curriculum's easier starts, and a policy
     # stopped on it alone can win far less by its mode: 53 % against 89 % sampled on defense).
-    # 500 shares the final evaluation's compiled player; 0 (today's default, until measured)
-    # judges by the training win rate alone. A multi-process run judges by the training win rate
-    # (process 0 evaluates alone).
+    # The battles are played 100 at a time and a check ends once it cannot pass
+    # (`evaluation.reaches_win_rate`). 0 (experiments.run's is 500) judges by the training win rate
+    # alone, as does a multi-process run (process 0 evaluates alone).
     stop_check_episodes: int = 0
     # time.time() when this invocation started (experiments.run sets it before importing jax), so
     # eval.json can say how long launch to the end of training took, compiles included
@@ -70,14 +70,20 @@ def _replay_window(window, out: str, start_update: int) -> float:
     return best
 
 
-def _mode_win_rates(trainer, state, cfg, episodes: int, update: int) -> list[float]:
-    """Every seed's win rate by the mode of its actions over `episodes` battles from the usual
-    spawn, drawn afresh for each `update` (never the final evaluation's), so a resumed run checks
-    the same battles."""
+def _mode_check(trainer, state, cfg, episodes: int, update: int, target: float) -> list[dict]:
+    """The stop rule's check: whether every seed's deterministic policy wins `target` of `episodes`
+    battles from the usual spawn, drawn afresh for each `update` (never the final evaluation's), so
+    a resumed run checks the same battles. Seeds are checked in turn up to the first that falls
+    short, each ending early once it cannot reach `target` (`evaluation.reaches_win_rate`); one
+    {"win_rate", "episodes", "reached"} per seed checked."""
     from marl_cluster import evaluation
 
-    return [evaluation.evaluate_policy(trainer, state, cfg, episodes, True, s, battles=update)["win_rate"]
-            for s in range(cfg.n_seeds)]
+    out = []
+    for s in range(cfg.n_seeds):
+        out.append(evaluation.reaches_win_rate(trainer, state, cfg, episodes, target, s, battles=update))
+        if not out[-1]["reached"]:
+            break
+    return out
 
 
 def _lost_peer(error, update: int, saved: int | None, bar) -> None:
@@ -181,13 +187,14 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
         bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
         if measured and window.rates().min() >= opts.target_win_rate:
             if opts.stop_check_episodes and jax.process_count() == 1:
-                rates = _mode_win_rates(trainer, state, cfg, opts.stop_check_episodes, update)
-                stop_checks.append({"update": update, "mode_win_rates": rates})
-                if min(rates) < opts.target_win_rate:
+                checks = _mode_check(trainer, state, cfg, opts.stop_check_episodes, update, opts.target_win_rate)
+                stop_checks.append({"update": update, "mode_win_rates": [c["win_rate"] for c in checks],
+                                    "episodes": [c["episodes"] for c in checks]})
+                if not all(c["reached"] for c in checks):
+                    played = ", ".join(f"{c['win_rate']:.2f} of {c['episodes']}" for c in checks)
                     bar.write(f"update {update}: the training win rate reached {opts.target_win_rate} but the "
-                              f"{cfg.deterministic_action} wins {', '.join(f'{r:.2f}' for r in rates)} of "
-                              f"{opts.stop_check_episodes} "
-                              "evaluation battles; training on")
+                              f"{cfg.deterministic_action} wins {played} evaluation battles (of "
+                              f"{opts.stop_check_episodes} at most); training on")
                     continue
             status = "solved"
             break

@@ -331,18 +331,19 @@ def test_a_run_stops_as_solved_only_once_the_mode_wins_too(tmp_path, monkeypatch
     """--stop-check-episodes: a chunk whose training win rate passes the target triggers a mode
     evaluation, and the run goes on while the mode falls short. On skirmish an untrained policy
     already wins most training episodes (attack_move), so the window passes as soon as it is full;
-    the mode's win rates are patched (0.0, then 1.0) to drive the rule: the first check trains on,
+    the mode's checks are patched (0.0 of 4 battles, then 1.0 of 8) to drive the rule: the first check trains on,
     the second stops, and eval.json records both."""
     from marl_cluster import run_loop
 
     calls = []
 
-    def mode_win_rates(trainer, state, cfg, episodes, update):
-        assert update == int(state.update[0])
+    def mode_check(trainer, state, cfg, episodes, update, target):
+        assert update == int(state.update[0]) and target == 0.5
         calls.append(update)
-        return [0.0] if len(calls) == 1 else [1.0]
+        return [{"win_rate": 0.0, "episodes": 4, "reached": False} if len(calls) == 1 else
+                {"win_rate": 1.0, "episodes": 8, "reached": True}]
 
-    monkeypatch.setattr(run_loop, "_mode_win_rates", mode_win_rates)
+    monkeypatch.setattr(run_loop, "_mode_check", mode_check)
     out = tmp_path / "checked"
     argv = ["skirmish", "--preset", "smoke", "--battles", "64", "--total-steps", str(64 * 16 * 6),
             "--updates-per-chunk", "2", "--set", "n_steps=8", "--set", "n_minibatches=2", "--eval-episodes", "8",
@@ -350,8 +351,8 @@ def test_a_run_stops_as_solved_only_once_the_mode_wins_too(tmp_path, monkeypatch
     assert run.main(argv) == 0
     ev = read_eval(out)
     assert ev["stopped"] == "solved" and len(calls) == 2 and calls[1] == calls[0] + 2
-    assert ev["stop_checks"] == [{"update": calls[0], "mode_win_rates": [0.0]},
-                                 {"update": calls[1], "mode_win_rates": [1.0]}]
+    assert ev["stop_checks"] == [{"update": calls[0], "mode_win_rates": [0.0], "episodes": [4]},
+                                 {"update": calls[1], "mode_win_rates": [1.0], "episodes": [8]}]
     assert ev["update"] == calls[1]
 
 
