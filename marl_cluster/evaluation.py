@@ -63,9 +63,11 @@ def summarize(outcome: np.ndarray, allies_alive: np.ndarray, episode_return: np.
     return out
 
 
-def play_in_batches(play: Callable[[jax.Array], dict], episodes: int, batch: int, key: jax.Array) -> dict:
+def play_in_batches(play: Callable[[jax.Array], dict], episodes: int, batch: int, key: jax.Array,
+                    enough: Callable[[dict], bool] | None = None) -> dict:
     """Call `play(key) -> {name: [batch] array}` on successive keys split from `key` until
-    `episodes` episodes are played; each array concatenated over the calls and cut to `episodes`."""
+    `episodes` episodes are played; each array concatenated over the calls and cut to `episodes`.
+    `enough(arrays so far)`, if given, is asked after each call and ends the loop early when True."""
     parts: list[dict] = []
     done = 0
     while done < episodes:
@@ -73,6 +75,12 @@ def play_in_batches(play: Callable[[jax.Array], dict], episodes: int, batch: int
         take = min(batch, episodes - done)
         parts.append({k: np.asarray(v)[:take] for k, v in jax.device_get(play(sub)).items()})
         done += take
+        if enough is not None and done < episodes and enough(_joined(parts)):
+            break
+    return _joined(parts)
+
+
+def _joined(parts: list[dict]) -> dict:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -319,6 +327,12 @@ def seed_variables(state, seed_index: int = 0) -> dict:
     return variables if variables["batch_stats"] else {"params": variables["params"]}
 
 
+def _battles_key(cfg, battles: int | None) -> jax.Array:
+    """The key of a run's evaluation battles: from `cfg.seed` only, or another set for `battles`."""
+    key = jax.random.PRNGKey(10_000 + cfg.seed)
+    return key if battles is None else jax.random.fold_in(key, battles + 1)
+
+
 def evaluate_policy(trainer, state, cfg, episodes: int, deterministic: bool = True, seed_index: int = 0,
                     battles: int | None = None) -> dict:
     """One seed's policy (`seed_index` of the train state's seeds) over `episodes` battles from the
@@ -329,10 +343,7 @@ def evaluate_policy(trainer, state, cfg, episodes: int, deterministic: bool = Tr
     variables = seed_variables(state, seed_index)
     batch = min(episodes, 500)
     play = _player(trainer, batch, deterministic)
-    key = jax.random.PRNGKey(10_000 + cfg.seed)
-    if battles is not None:
-        key = jax.random.fold_in(key, battles + 1)
-    r = play_in_batches(lambda key: play(variables, key), episodes, batch, key)
+    r = play_in_batches(lambda key: play(variables, key), episodes, batch, _battles_key(cfg, battles))
     return {"map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": trainer.env.n_groups,
             "seed_index": seed_index, "actions": trainer.config.deterministic_action if deterministic else "sampled",
             **summarize(r["outcome"], r["allies_alive"], r["return"])}
@@ -354,18 +365,13 @@ def reaches_win_rate(trainer, state, cfg, episodes: int, target: float, seed_ind
     variables = seed_variables(state, seed_index)
     batch = min(episodes, batch)
     play = _player(trainer, batch, True)
-    key = jax.random.PRNGKey(10_000 + cfg.seed)
-    if battles is not None:
-        key = jax.random.fold_in(key, battles + 1)
-    wins = played = 0
-    while played < episodes:
-        key, sub = jax.random.split(key)  # as play_in_batches splits its keys
-        take = min(batch, episodes - played)
-        outcome = np.asarray(jax.device_get(play(variables, sub))["outcome"])[:take]
-        wins += int((outcome == WIN).sum())
-        played += take
-        if (wins + episodes - played) / episodes < target:
-            break
+
+    def hopeless(r):  # even winning every battle still to play would fall short
+        return (int((r["outcome"] == WIN).sum()) + episodes - len(r["outcome"])) / episodes < target
+
+    outcome = play_in_batches(lambda key: play(variables, key), episodes, batch, _battles_key(cfg, battles),
+                              enough=hopeless)["outcome"]
+    wins, played = int((outcome == WIN).sum()), len(outcome)
     return {"win_rate": wins / played, "episodes": played, "reached": played == episodes and wins / episodes >= target}
 
 
