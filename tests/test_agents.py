@@ -166,6 +166,21 @@ def test_patch_conv_equals_a_valid_strided_conv():
         patch.init(jax.random.PRNGKey(1), x[:, :15, :15])
 
 
+def test_patch_conv_with_shared_channels_equals_it_on_the_concatenation():
+    """The actor-critic's first layer passes the global image as `shared`: same kernel, same result
+    as the convolution of [own image ++ global image] for every group."""
+    own = jax.random.normal(jax.random.PRNGKey(0), (3, 16, 16, 1))
+    world = jax.random.normal(jax.random.PRNGKey(1), (16, 16, 2))
+    joined = jnp.concatenate([own, jnp.broadcast_to(world, (3, 16, 16, 2))], axis=-1)
+    patch = networks.PatchConv(5, 4)
+    variables = patch.init(jax.random.PRNGKey(2), joined)
+    assert patch.init(jax.random.PRNGKey(2), own, shared=world)["params"]["kernel"].shape == (4, 4, 3, 5)
+    np.testing.assert_allclose(patch.apply(variables, own, shared=world), patch.apply(variables, joined),
+                               rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="do not match"):
+        patch.apply(variables, own, shared=world[:8])
+
+
 # ------------------------------------------------------------------------------- learner options (issue 13)
 
 # the smoke net's dense layers for `fake_obs` (G = 4, U = 12) as the code before the learner options

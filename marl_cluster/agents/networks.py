@@ -58,22 +58,39 @@ class _Norm(nn.Module):
 class PatchConv(nn.Module):
     """A convolution whose kernel equals its stride (no overlap, no padding), computed as a
     reshape into p x p patches and one matrix product. Same parameters and result as
-    `nn.Conv(features, (p, p), strides=(p, p), padding="VALID")`, which the tests check."""
+    `nn.Conv(features, (p, p), strides=(p, p), padding="VALID")`, which the tests check.
+
+    `shared` ([H, W, Cs], optional) is a channel block common to every image of `x`
+    ([..., H, W, C]): the result is that of the convolution over `concat([x, broadcast(shared)],
+    -1)` (kernel [p, p, C + Cs, features]), but the shared channels' product runs once instead of
+    once per image. The actor-critic feeds the global image this way: it is the same for all G
+    groups of a battle, and its channels are most of the first layer's input (docs/performance.md).
+    """
 
     features: int
     patch: int
 
     @nn.compact
-    def __call__(self, x):  # [..., H, W, C] -> [..., H / p, W / p, features]
+    def __call__(self, x, shared=None):  # [..., H, W, C] (+ [H, W, Cs]) -> [..., H / p, W / p, features]
         p = self.patch
         *lead, h, w, c = x.shape
         if h % p or w % p:
             raise ValueError(f"PatchConv: image {h}x{w} does not divide into {p}x{p} patches")
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (p, p, c, self.features))
+        cs = 0 if shared is None else shared.shape[-1]
+        if shared is not None and shared.shape[:-1] != (h, w):
+            raise ValueError(f"PatchConv: shared channels of shape {shared.shape} do not match images {h}x{w}")
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (p, p, c + cs, self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        x = x.reshape(*lead, h // p, p, w // p, p, c)
-        x = jnp.swapaxes(x, -4, -3).reshape(*lead, h // p, w // p, p * p * c)  # patch layout (py, px, c)
-        return x @ kernel.reshape(p * p * c, self.features) + bias
+
+        def patches(img):  # [..., H, W, C'] -> [..., H / p, W / p, p * p * C'], patch layout (py, px, c)
+            *lead_, _, _, ch = img.shape
+            img = img.reshape(*lead_, h // p, p, w // p, p, ch)
+            return jnp.swapaxes(img, -4, -3).reshape(*lead_, h // p, w // p, p * p * ch)
+
+        out = patches(x) @ kernel[:, :, :c].reshape(p * p * c, self.features)
+        if shared is None:
+            return out + bias
+        return out + (patches(shared) @ kernel[:, :, c:].reshape(p * p * cs, self.features) + bias)
 
 
 class _MaskedLSTM(nn.Module):
@@ -111,13 +128,18 @@ class ActorCritic(nn.Module):
     def __call__(self, obs: Observation, train: bool = False):
         c = self.cfg
         g = obs.local.shape[0]
-        world = jnp.broadcast_to(obs.world[None], (g,) + obs.world.shape)
-        x = jnp.concatenate([obs.local, world], axis=-1)  # [G, R, R, 1 + C]
+        # each group sees [its own members (1) ++ the global image (C)], [G, R, R, 1 + C]; a first
+        # patch convolution takes the global image apart (`PatchConv(shared=)`, same parameters)
+        # so its product runs once per battle instead of once per group
+        x, world = obs.local, obs.world
         for (feat, kern, stride), pool, norm in zip(c.conv, c.pool, c.conv_norm):
             if kern == stride and x.shape[-2] % kern == 0:
-                x = PatchConv(feat, kern)(x)
+                x = PatchConv(feat, kern)(x, shared=world)
             else:
+                if world is not None:
+                    x = jnp.concatenate([x, jnp.broadcast_to(world[None], (g,) + world.shape)], axis=-1)
                 x = nn.Conv(feat, (kern, kern), strides=(stride, stride), padding="SAME")(x)
+            world = None  # joined into x by the first layer
             if norm:
                 x = _Norm(c.norm)(x, train)
             x = nn.relu(x)
