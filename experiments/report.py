@@ -88,9 +88,11 @@ def command(ident: dict, out: str, sweep_dir: str | None = None) -> str:
         parts += ["--k", *map(str, ks)]
     if any(c["decomposition"] == "independent" for c in ident["configurations"]):
         parts.append("--independent")
-    grid = [c for c in ident["configurations"] if c["decomposition"] == "grid"]
-    if grid:
-        parts += ["--grid", "--grid-k", str(grid[0]["k"])]
+    grids = [c for c in ident["configurations"] if c["decomposition"] in ("grid", "army_grid")]
+    for c in grids:
+        parts.append("--grid" if c["decomposition"] == "grid" else "--army-grid")
+    if grids:
+        parts += ["--grid-k", str(grids[0]["k"])]
     parts += ["--seeds", str(ident["seeds"])]
     for flag, key in (("--total-steps", "total_steps"), ("--battles", "battles"),
                       ("--updates-per-chunk", "updates_per_chunk"), ("--eval-episodes", "eval_episodes")):
@@ -164,7 +166,8 @@ def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
     name = os.path.basename(os.path.normpath(sweep_dir))
     title = name if name == ident["map"] else f"{name} ({ident['map']})"
     for src, dst in (("summary.csv", "summary.csv"), ("curves.csv", "curves.csv"), ("scripted.json", "scripted.json"),
-                     ("curves.png", "curves.png"), ("vs_k.png", "vs_k.png")):
+                     ("curves.png", "curves.png"), ("curves_episodes.png", "curves_episodes.png"),
+                     ("vs_k.png", "vs_k.png")):
         if os.path.exists(os.path.join(sweep_dir, src)):
             shutil.copyfile(os.path.join(sweep_dir, src), os.path.join(results_dir, f"{name}_{dst}"))
     with open(os.path.join(sweep_dir, "summary.csv")) as f:
@@ -196,6 +199,8 @@ def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
         f"![{name}: return and win rate against steps](results/{name}_curves.png)",
         "",
     ]
+    if os.path.exists(os.path.join(results_dir, f"{name}_curves_episodes.png")):
+        lines += [f"![{name}: return and win rate against episodes](results/{name}_curves_episodes.png)", ""]
     if os.path.exists(os.path.join(results_dir, f"{name}_vs_k.png")) and len({s["k"] for s in summary}) > 2:
         lines += [f"![{name}: against k](results/{name}_vs_k.png)", ""]
     raw = ", ".join(f"[`{name}_{f}`](results/{name}_{f})" for f in ("summary.csv", "curves.csv", "scripted.json"))

@@ -1,6 +1,7 @@
 """Train one map under many decompositions and cluster counts, and compare them.
 
     python -m experiments.sweep hill --k 1 2 3 4 6 8 --independent --grid --seeds 3
+    python -m experiments.sweep hill --k 3 --army-grid --grid-k 4 --seeds 5   # sectors of the army's box
     python -m experiments.sweep flat --k 4 --independent --seeds 3 --total-steps 3e5 --out sweeps/flat
     python -m experiments.sweep hill --k 2 4 --out sweeps/hill --resume   # skip finished configurations
 
@@ -13,7 +14,8 @@ directory with all of `experiments.run`'s artefacts and a `train.log`. The sweep
   * summary.csv      per configuration: final win rate over seeds, steps, episodes and wall-clock to 80 %,
                      total wall-clock, peak RSS (also printed as summary.md)
   * curves.png       the paper's Figure 3 (metrics.plot_curves): return and win rate over the last
-                     100 episodes against steps
+                     100 episodes against steps, a thin line per seed under their mean
+  * curves_episodes.png  the same against episodes, the paper's axis
   * vs_k.png         final win rate, steps to 80 % and wall-clock against k
 """
 
@@ -29,13 +31,16 @@ import time
 from marl_cluster import cli, runs, summaries
 
 
-def configurations(ks: list[int], independent: bool, grid: bool, grid_k: int) -> list[dict]:
-    """The sweep's configurations in run order: kmeans per k, then independent, then grid."""
+def configurations(ks: list[int], independent: bool, grid: bool, grid_k: int, army_grid: bool = False) -> list[dict]:
+    """The sweep's configurations in run order: kmeans per k, then independent, then grid, then
+    army_grid (both grids with `grid_k` sectors)."""
     out = [{"name": f"kmeans_k{k}", "decomposition": "kmeans", "k": k} for k in ks]
     if independent:
         out.append({"name": "independent", "decomposition": "independent", "k": None})
     if grid:
         out.append({"name": f"grid_k{grid_k}", "decomposition": "grid", "k": grid_k})
+    if army_grid:
+        out.append({"name": f"army_grid_k{grid_k}", "decomposition": "army_grid", "k": grid_k})
     return out
 
 
@@ -47,11 +52,11 @@ def validate(args) -> tuple[list[dict], int]:
         raise ValueError(f"map {args.map!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
     if args.k is not None and len(args.k) == 0:
         raise ValueError("--k needs at least one cluster count")
-    configs = configurations(args.k or [], args.independent, args.grid, args.grid_k)
+    configs = configurations(args.k or [], args.independent, args.grid, args.grid_k, args.army_grid)
     if not configs:
-        raise ValueError("nothing to sweep: give --k K [K ...], --independent or --grid")
+        raise ValueError("nothing to sweep: give --k K [K ...], --independent, --grid or --army-grid")
     n_allies = make_scenario(args.map).n_allies
-    for k in (args.k or []) + ([args.grid_k] if args.grid else []):
+    for k in (args.k or []) + ([args.grid_k] if args.grid or args.army_grid else []):
         if not 1 <= k <= n_allies:
             raise ValueError(f"--k {k} is out of range: the {args.map} army has {n_allies} allies, so k is in "
                              f"[1, {n_allies}]")
@@ -124,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--k", type=int, nargs="*", default=None, help="cluster counts for the kmeans decomposition")
     ap.add_argument("--independent", action="store_true", help="add every-unit-its-own-group")
     ap.add_argument("--grid", action="store_true", help="add the fixed grid decomposition (--grid-k sectors)")
+    ap.add_argument("--army-grid", action="store_true",
+                    help="add the grid over the living allies' bounding box, recomputed every decision "
+                         "(--grid-k sectors)")
     ap.add_argument("--grid-k", type=int, default=4)
     ap.add_argument("--seeds", type=int, default=3, help="seeds per configuration (vmapped in one program)")
     ap.add_argument("--seed", type=int, default=0)

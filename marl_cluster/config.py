@@ -201,7 +201,7 @@ class SimConfig:
 
 
 # --------------------------------------------------------------------------------------- env
-DECOMPOSITIONS = ("kmeans", "independent", "grid")
+DECOMPOSITIONS = ("kmeans", "independent", "grid", "army_grid")
 STANCE_NAMES = tuple(s.label for s in GROUP_STANCES)
 TERMINAL_POTENTIALS = ("zero", "final")  # EnvConfig.terminal_potential
 # the image size of an environment used on its own (EnvConfig.resolution None, no TrainConfig);

@@ -206,34 +206,65 @@ def seed_band(rows: list[dict], key: str):
     return np.asarray(steps)[ok], mean[ok], lo[ok], hi[ok]
 
 
+def seed_curves(rows: list[dict], key: str, x: str = "env_steps") -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each seed's (x, `key`) over its chunks with a finite `key`, in order; `x` is "env_steps"
+    (decisions) or "episodes" (the seed's episodes finished so far, counted from every chunk, the
+    paper's axis)."""
+    if x not in ("env_steps", "episodes"):
+        raise ValueError(f"seed_curves: x must be 'env_steps' or 'episodes', got {x!r}")
+    out = []
+    for seed in sorted({int(r["seed"]) for r in rows}):
+        mine = sorted((r for r in rows if int(r["seed"]) == seed), key=lambda r: r["env_steps"])
+        xs = np.cumsum([float(r["episodes"]) for r in mine]) if x == "episodes" else \
+            np.asarray([float(r["env_steps"]) for r in mine])
+        ys = np.asarray([float(r[key]) for r in mine])
+        ok = np.isfinite(ys)
+        out.append((xs[ok], ys[ok]))
+    return out
+
+
 def plot_curves(curves: dict[str, list[dict]], path: str, title: str = "",
-                win_lines: dict[str, float] | None = None) -> None:
-    """The paper's Figure 3: episode return and win rate against environment steps for each
-    labelled run (`curves`: label -> metric rows), the mean over seeds with the min-max spread
-    shaded; `win_lines` adds labelled horizontal win rates (e.g. the scripted armies)."""
+                win_lines: dict[str, float] | None = None, x: str = "env_steps") -> None:
+    """The paper's Figure 3: episode return and win rate for each labelled run (`curves`: label ->
+    metric rows), one thin line per seed under the mean over seeds, against decisions
+    (`x="env_steps"`) or episodes (`x="episodes"`). Against episodes the seeds' chunks end at
+    different counts, so the mean is taken on a common grid over the range all seeds cover
+    (`stats.on_common_grid`). `win_lines` adds labelled horizontal win rates (e.g. the scripted
+    armies). A band from the seeds' min to max would follow no actual seed, hence the lines."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from marl_cluster.stats import on_common_grid
+
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for i, (label, rows) in enumerate(curves.items()):
         color = plt.cm.tab10(i % 10)
-        n_seeds = len({int(r["seed"]) for r in rows})
         for ax, key in ((axes[0], "mean_return"), (axes[1], "win_rate")):
-            x, mean, lo, hi = seed_band(rows, key)
-            ax.plot(x, mean, "o-", ms=3, color=color, label=label)
-            if n_seeds > 1:
-                ax.fill_between(x, lo, hi, color=color, alpha=0.2)
+            per_seed = [(a, b) for a, b in seed_curves(rows, key, x) if a.size]
+            if not per_seed:
+                continue
+            if len(per_seed) == 1:
+                ax.plot(*per_seed[0], "o-", ms=3, color=color, label=label)
+                continue
+            for a, b in per_seed:
+                ax.plot(a, b, "-", lw=0.7, alpha=0.45, color=color)
+            if x == "env_steps":
+                steps, mean, _, _ = seed_band(rows, key)
+            else:
+                steps, values = on_common_grid([a for a, _ in per_seed], [b for _, b in per_seed])
+                mean = values.mean(0)
+            ax.plot(steps, mean, "-", lw=2, color=color, label=f"{label} (mean of {len(per_seed)} seeds)")
     for (name, rate), style in zip((win_lines or {}).items(), (":", "--", "-.")):
         axes[1].axhline(rate, color="k", ls=style, lw=1, label=name)
     axes[0].set_ylabel("episode return")
     axes[1].set_ylabel("win rate")
     axes[1].set_ylim(-0.02, 1.02)
     for ax in axes:
-        ax.set_xlabel("environment steps (decisions)")
+        ax.set_xlabel("episodes" if x == "episodes" else "environment steps (decisions)")
         ax.grid(alpha=0.3)
-    if len(curves) > 1 or win_lines:
+    if len(curves) > 1 or win_lines or any(len({int(r["seed"]) for r in rows}) > 1 for rows in curves.values()):
         axes[1].legend(fontsize=7, loc="best")
     fig.suptitle(title)
     fig.tight_layout()

@@ -36,6 +36,7 @@ def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | 
     import numpy as np
 
     from marl_cluster.metrics import over_last_episodes
+    from marl_cluster.stats import sample_sd
 
     rows = over_last_episodes(rows)
     seeds = sorted({int(r["seed"]) for r in rows})
@@ -56,7 +57,7 @@ def summarise(config: dict, rows: list[dict], run_info: dict, eval_info: dict | 
         "config": config["name"], "decomposition": config["decomposition"], "k": run_info["groups"],
         "seeds": len(seeds), "env_steps": int(max(r["env_steps"] for r in rows)),
         "final_win_mean": float(np.nanmean(finals)) if np.isfinite(finals).any() else float("nan"),
-        "final_win_std": float(np.nanstd(finals)) if np.isfinite(finals).any() else float("nan"),
+        "final_win_std": sample_sd(finals),  # ddof = 1: the seeds are a sample
         "final_win_min": float(np.nanmin(finals)) if np.isfinite(finals).any() else float("nan"),
         "final_win_max": float(np.nanmax(finals)) if np.isfinite(finals).any() else float("nan"),
         "final_return_mean": float(np.nanmean([_last(rows, s, "mean_return") for s in seeds])),
@@ -139,8 +140,9 @@ def write_outputs(out: str, configs: list[dict], scripted: dict | None, map_name
     with open(os.path.join(out, "summary.md"), "w") as f:
         f.write(markdown_table(summary, scripted))
     lines = {f"scripted {p}": v["win_rate"] for p, v in (scripted or {}).items()}
-    metrics.plot_curves(by_config, os.path.join(out, "curves.png"), f"{map_name}: mean over seeds, min–max shaded",
-                        lines)
+    metrics.plot_curves(by_config, os.path.join(out, "curves.png"), f"{map_name}: each seed, and their mean", lines)
+    metrics.plot_curves(by_config, os.path.join(out, "curves_episodes.png"),
+                        f"{map_name}: each seed, and their mean, against episodes", lines, x="episodes")
     plot_vs_k(summary, scripted, os.path.join(out, "vs_k.png"), map_name)
     return summary
 
@@ -155,7 +157,7 @@ def _fmt(v, spec):
 
 def markdown_table(summary: list[dict], scripted: dict | None) -> str:
     """The summary rows as a markdown table, with the scripted armies' win rates under it."""
-    head = ("| configuration | groups | seeds | steps | final win rate (mean ± sd, min–max) | final return | "
+    head = ("| configuration | groups | seeds | steps | final win rate (mean ± sample sd, min–max) | final return | "
             "seeds ≥ 80 % | steps to 80 % | episodes to 80 % | wall to 80 % | train wall | decisions/s | peak RSS | "
             "evaluation, mode / sampled (seeds) |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
@@ -198,7 +200,7 @@ def plot_vs_k(summary: list[dict], scripted: dict | None, path: str, map_name: s
             ax.set_xlabel("groups k")
             ax.set_ylabel(label)
             continue
-        for dec, marker in (("kmeans", "o-"), ("independent", "s"), ("grid", "^")):
+        for dec, marker in (("kmeans", "o-"), ("independent", "s"), ("grid", "^"), ("army_grid", "v")):
             pts = sorted((s["k"], s[key]) for s in summary if s["decomposition"] == dec)
             if pts:
                 ax.plot([p[0] for p in pts], [p[1] for p in pts], marker, label=dec)

@@ -11,6 +11,7 @@ from marl_cluster.config import EnvConfig, SimConfig
 from marl_cluster.control import decompose, execute, observe
 from marl_cluster.control.decompose import Groups
 from marl_cluster.env import ClusterEnv, check_config
+from marl_cluster.sim import maps
 from marl_cluster.sim.types import MOVE
 
 
@@ -32,6 +33,44 @@ def test_grid_sectors_and_centres():
     assert g.alive.tolist() == [True, True, True, False]
     np.testing.assert_allclose(g.centers[0], [2.0, 1.0])
     np.testing.assert_allclose(g.centers[3], [48.0, 36.0])  # empty sector: its own centre
+
+
+def test_army_grid_splits_the_living_allies_box_by_hand():
+    assert decompose.factor_pairs(4) == ((1, 4), (2, 2), (4, 1))
+    # the living allies span x 10..30, y 5..17 (the dead one at the far corner does not count):
+    # 2 x 2 sectors are 10 x 6 (|log 10/6| = 0.51), 4 x 1 are 5 x 12 (0.88), 1 x 4 are 20 x 3
+    # (1.90), so 2 x 2, split at x = 20 and y = 11, numbered row by row from the bottom left
+    pos = jnp.array([[10.0, 5.0], [30.0, 17.0], [12.0, 14.0], [29.0, 6.0], [19.0, 9.0], [60.0, 60.0]])
+    alive = jnp.array([True, True, True, True, True, False])
+    g = decompose.army_grid(pos, alive, 4)
+    assert g.labels.tolist() == [0, 3, 2, 1, 0, -1]
+    assert g.alive.tolist() == [True, True, True, True]
+    np.testing.assert_allclose(g.centers[0], [14.5, 7.0])
+    # a wide box (x 0..40, y 0..4) goes 4 x 1 (10 x 4 sectors); an empty sector takes its centre
+    pos = jnp.array([[0.0, 0.0], [40.0, 4.0], [1.0, 2.0]])
+    g = decompose.army_grid(pos, jnp.ones(3, bool), 4)
+    assert g.labels.tolist() == [0, 3, 0]
+    assert g.alive.tolist() == [True, False, False, True]
+    np.testing.assert_allclose(g.centers[1], [15.0, 2.0])
+    # nobody alive: every label -1, every group empty, centres finite
+    g = decompose.army_grid(pos, jnp.zeros(3, bool), 4)
+    assert g.labels.tolist() == [-1, -1, -1] and not bool(g.alive.any())
+    assert bool(jnp.isfinite(g.centers).all())
+
+
+@pytest.mark.parametrize("map_name", ["hill", "flat", "defense"])
+def test_army_grid_fills_every_sector_at_the_spawn_where_the_map_grid_does_not(map_name):
+    """The reason for army_grid (issue 14): the map's sectors leave allies' groups empty at the
+    spawn on hill, while the army's box puts allies in all 4."""
+    scen = maps.make_scenario(map_name)
+    battle = maps.reset(jax.random.PRNGKey(0), scen)
+    pos, alive = battle.pos[: scen.n_allies], battle.alive[: scen.n_allies]
+    g = jax.jit(decompose.army_grid, static_argnums=2)(pos, alive, 4)
+    assert bool(g.alive.all()), np.bincount(np.asarray(g.labels), minlength=4)
+    if map_name == "hill":
+        size = scen.params.size
+        fixed = decompose.grid(pos, alive, 4, size, decompose.grid_shape(4, tuple(np.asarray(size).tolist())))
+        assert int(fixed.alive.sum()) < 4
 
 
 @pytest.mark.parametrize("res", [8, 17, 32])

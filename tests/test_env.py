@@ -210,10 +210,11 @@ def test_evaluation_params_start_from_the_usual_spawn():
     assert np.abs(np.asarray(train.battle.pos - usual.pos)).max() > 1.0
 
 
-@pytest.mark.parametrize("decomposition", ["independent", "grid"])
+@pytest.mark.parametrize("decomposition", ["independent", "grid", "army_grid"])
 def test_other_decompositions_step(decomposition):
     """independent: one group per ally, so every local image holds exactly one full-health unit;
-    grid: the groups are the map's sectors, and each image holds the allies in its sector."""
+    grid: the groups are the map's sectors, and each image holds the allies in its sector;
+    army_grid: the sectors of the army's box, each holding allies at the spawn."""
     cfg = EnvConfig(sim=SimConfig(map="flat"), decomposition=decomposition, k=6, resolution=8, approach_shaping=0.0)
     e = ClusterEnv(cfg)
     p = e.default_params()
@@ -224,6 +225,11 @@ def test_other_decompositions_step(decomposition):
         assert local.shape == (45,)
         np.testing.assert_allclose(local, 1.0, rtol=1e-5)
         assert labels.tolist() == list(range(45))
+    elif decomposition == "army_grid":
+        want = decompose.army_grid(s.battle.pos[:45], s.battle.alive[:45], 6)
+        np.testing.assert_array_equal(labels, np.asarray(want.labels))
+        assert np.all(local > 0)  # every sector of the box holds allies
+        np.testing.assert_allclose(local, np.bincount(labels, minlength=6), rtol=1e-5)
     else:
         pos = np.asarray(s.battle.pos[:45])
         gx, gy = decompose.grid_shape(6, (64.0, 64.0))

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
+import os
 
+import numpy as np
+import pytest
+
+from marl_cluster import metrics
 from marl_cluster.metrics import WinWindow
 
 
@@ -52,3 +56,32 @@ def test_the_window_pools_returns_and_serves_the_curves():
     np.testing.assert_allclose([r["win_rate"] for r in got[1:]], [0.0, 0.25, 1.0])
     np.testing.assert_allclose([r["mean_return"] for r in got[1:]], [-1.0, 0.0, 2.0])
     assert [r["window_full"] for r in got] == [False, False, True, True]
+
+
+def _two_seed_rows():
+    nan = float("nan")
+    cols = ("seed", "env_steps", "episodes", "win_rate", "mean_return")
+    return [dict(zip(cols, v)) for v in [
+        (0, 100, 40, 0.2, -1.0), (0, 200, 0, nan, nan), (0, 300, 60, 0.6, 0.5),
+        (1, 100, 10, 0.0, -2.0), (1, 200, 30, 0.3, -1.0), (1, 300, 50, 0.9, 1.0),
+    ]]
+
+
+def test_seed_curves_against_steps_and_episodes():
+    rows = _two_seed_rows()
+    (x0, y0), (x1, y1) = metrics.seed_curves(rows, "win_rate")
+    assert x0.tolist() == [100, 300] and y0.tolist() == [0.2, 0.6]  # the chunk without episodes is skipped
+    assert x1.tolist() == [100, 200, 300]
+    # episodes count every chunk's, the empty one's too (none): seed 0 has 40 then 100
+    (e0, _), (e1, _) = metrics.seed_curves(rows, "win_rate", x="episodes")
+    assert e0.tolist() == [40, 100] and e1.tolist() == [10, 40, 90]
+    with pytest.raises(ValueError, match="x must be"):
+        metrics.seed_curves(rows, "win_rate", x="wall_s")
+
+
+@pytest.mark.parametrize("x", ["env_steps", "episodes"])
+def test_plot_curves_draws_each_seed_and_the_mean(tmp_path, x):
+    path = str(tmp_path / "curves.png")
+    metrics.plot_curves({"kmeans": _two_seed_rows(), "one seed": [r for r in _two_seed_rows() if r["seed"] == 1]},
+                        path, "t", {"scripted blob": 0.1}, x=x)
+    assert os.path.getsize(path) > 10_000

@@ -34,7 +34,8 @@ def tiny(tmp_path_factory):
 @pytest.mark.slow  # the `tiny` sweep trains three configurations in subprocesses (about 80 s)
 def test_sweep_writes_every_artefact(tiny):
     out, p = tiny
-    for name in ("sweep.json", "scripted.json", "curves.csv", "summary.csv", "summary.md", "curves.png", "vs_k.png"):
+    for name in ("sweep.json", "scripted.json", "curves.csv", "summary.csv", "summary.md", "curves.png",
+                 "curves_episodes.png", "vs_k.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0, name
     with open(os.path.join(out, "summary.csv")) as f:
         rows = list(csv.DictReader(f))
@@ -132,7 +133,8 @@ def test_summary_figures_by_hand():
     ]]
     s = summarise({"name": "kmeans_k2", "decomposition": "kmeans"}, rows,
                   {"groups": 2, "wall_s": 40.0, "peak_rss_mb": 500.0}, None)
-    assert s["final_win_mean"] == pytest.approx(0.7) and s["final_win_std"] == pytest.approx(0.1)
+    # the sample SD of (0.8, 0.6), ddof = 1: sqrt(0.02), not the population's 0.1
+    assert s["final_win_mean"] == pytest.approx(0.7) and s["final_win_std"] == pytest.approx(0.02 ** 0.5)
     assert (s["final_win_min"], s["final_win_max"]) == (0.6, 0.8)
     assert s["seeds_reaching_80"] == 1 and s["steps_to_80_median"] == 200 and s["wall_to_80_median_s"] == 20
     assert s["episodes_to_80_median"] == 200  # seed 0's 100 + 100 episodes by step 200

@@ -1,6 +1,7 @@
 """Ways to split the living allies into groups, behind one interface so the trainer swaps them by
 name: `kmeans` (the paper's method), `independent` (every ally its own group, the paper's
-baseline) and `grid` (fixed rectangular sectors of the map, as in Stanescu & Buro).
+baseline), `grid` (fixed rectangular sectors of the map, as in Stanescu & Buro) and `army_grid`
+(rectangular sectors of the living allies' bounding box, recomputed every decision).
 
 Every decomposition maps (key, ally positions [A, 2], ally alive [A], previous groups) to `Groups`
 with a fixed number G of groups, so shapes stay static under jit.
@@ -66,6 +67,43 @@ def grid(pos: jnp.ndarray, alive: jnp.ndarray, k: int, size: jnp.ndarray, shape:
     return Groups(labels=labels, centers=centers, alive=has)
 
 
+def factor_pairs(k: int) -> tuple[tuple[int, int], ...]:
+    """Every (columns, rows) with columns * rows == k, fewest columns first."""
+    return tuple((c, k // c) for c in range(1, k + 1) if k % c == 0)
+
+
+def army_grid(pos: jnp.ndarray, alive: jnp.ndarray, k: int) -> Groups:
+    """Group by sectors of the living allies' bounding box, recomputed at every decision.
+
+    A fixed map grid leaves most of its sectors empty when the army fills a corner of the map (on
+    hill 2 of 4 hold allies at the spawn). Here the box spans the living allies, so sectors are
+    empty only where the army's shape leaves a hole in its box. The split (columns, rows), with
+    columns * rows = k, is the one whose sectors are closest to square over the box at this
+    decision; sectors are numbered row by row from the bottom left of the box. A group's centre is
+    its members' mean, or its sector's centre when it has none.
+    """
+    big = jnp.float32(1e30)
+    lo = jnp.where(alive[:, None], pos, big).min(0)
+    hi = jnp.where(alive[:, None], pos, -big).max(0)
+    any_alive = alive.any()
+    lo = jnp.where(any_alive, lo, 0.0)
+    extent = jnp.where(any_alive, jnp.maximum(hi - lo, 1e-3), 1.0)  # [2]
+    shapes = factor_pairs(k)
+    cost = jnp.stack([jnp.abs(jnp.log((extent[0] / c) / (extent[1] / r))) for c, r in shapes])
+    pick = jnp.argmin(cost)  # ties: fewest columns
+    cols = jnp.asarray([c for c, _ in shapes], jnp.float32)[pick]
+    rows = jnp.asarray([r for _, r in shapes], jnp.float32)[pick]
+    u = (pos - lo) / extent  # [A, 2] in [0, 1] for the living
+    cx = jnp.clip(jnp.floor(u[:, 0] * cols), 0, cols - 1)
+    cy = jnp.clip(jnp.floor(u[:, 1] * rows), 0, rows - 1)
+    labels = jnp.where(alive, (cy * cols + cx).astype(jnp.int32), -1)
+    g = jnp.arange(k, dtype=jnp.float32)
+    gc, gr = jnp.mod(g, cols), jnp.floor(g / cols)
+    cell_center = lo + jnp.stack([(gc + 0.5) / cols, (gr + 0.5) / rows], axis=1) * extent
+    centers, has = _member_centers(pos, labels, k, cell_center)
+    return Groups(labels=labels, centers=centers, alive=has)
+
+
 def kmeans(key, pos, alive, k: int, iters: int, prev: Groups | None, n_init: int = 1) -> Groups:
     """K-means groups; warm-started from the previous decision's centres so that group i stays
     the same troop, or cold-started (best of `n_init` k-means++ seedings, groups ordered by angle)
@@ -85,6 +123,8 @@ def make_decompose(name: str, k: int, iters: int, size: tuple[float, float], n_i
         shape = grid_shape(k, size)
         size_arr = jnp.asarray(size, jnp.float32)
         return lambda key, pos, alive, prev: grid(pos, alive, k, size_arr, shape)
-    raise ValueError(f"decomposition {name!r} is unknown; allowed: 'kmeans', 'independent', 'grid'")
+    if name == "army_grid":
+        return lambda key, pos, alive, prev: army_grid(pos, alive, k)
+    raise ValueError(f"decomposition {name!r} is unknown; allowed: 'kmeans', 'independent', 'grid', 'army_grid'")
 
 
