@@ -214,8 +214,8 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
     if rows:
         metrics.plot_curves({cfg.env.decomposition: metrics.over_last_episodes(rows)},
                             os.path.join(out, "curves.png"),
-                            title=f"{cfg.env.sim.map} ({cfg.env.decomposition}): last 100 episodes, mean over "
-                                  "seeds, min-max shaded")
+                            title=f"{cfg.env.sim.map} ({cfg.env.decomposition}): last 100 episodes, each seed "
+                                  "and their mean")
     summary = evaluation.evaluate_run(trainer, state, cfg, out, opts.eval_episodes)
     if opts.gif:
         evaluation.save_policy_gif(trainer, state, cfg, os.path.join(out, "eval.gif"))

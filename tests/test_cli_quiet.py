@@ -11,7 +11,9 @@ import sys
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLIS = tuple(f"experiments.{c}" for c in ("run", "evaluate", "replay", "sweep", "report", "lanes")) + tuple(
+CLIS = tuple(
+    f"experiments.{c}" for c in ("run", "evaluate", "replay", "sweep", "report", "lanes", "tune", "acceptance")
+) + tuple(
     f"benchmarks.{c}"
     for c in ("env_throughput", "kmeans_throughput", "train_throughput", "update_profile", "eval_throughput"))
 
