@@ -343,6 +343,13 @@ class TrainConfig:
     clip_eps: float = 0.2
     vf_coef: float = 0.5
     ent_coef: float = 0.001
+    # An entropy-bonus schedule (issue 13, under test): None keeps ent_coef throughout (today's).
+    # A number moves the coefficient linearly from ent_coef at the first update to ent_coef_final
+    # after ent_anneal_steps decisions, and holds it there. A negative final value is a penalty on
+    # entropy: it sharpens the policy late, so that its mode (what evaluations and the stop check
+    # play) comes to be the policy that was trained, instead of a broad policy's favourite bin.
+    ent_coef_final: float | None = None
+    ent_anneal_steps: int = 1_000_000  # decisions (per seed), the horizon of the schedule
     max_grad_norm: float = 0.5
     # The actor's output layer (agents.networks.ActorCritic). "discrete" (the default since issue
     # 13): each action component is drawn from its own categorical over `action_bins` evenly
@@ -410,6 +417,9 @@ class TrainConfig:
                 f"({self.steps_per_update} decisions); raise total_steps"
             )
         check_int(c, "lr_anneal_steps", self.lr_anneal_steps)
+        if self.ent_coef_final is not None:
+            check_float(c, "ent_coef_final", self.ent_coef_final, -1.0, 1.0)
+        check_int(c, "ent_anneal_steps", self.ent_anneal_steps)
         if self.lr_schedule == "anneal_fixed" and self.lr_anneal_steps < self.steps_per_update:
             raise ValueError(
                 f"{c}.lr_anneal_steps={self.lr_anneal_steps} is less than one rollout "

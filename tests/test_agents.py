@@ -528,3 +528,23 @@ def test_policy_trajectories_match_the_evaluation():
     np.testing.assert_array_equal(np.asarray(traj.outcome), np.asarray(ev["outcome"]))
     alive_end = (np.asarray(traj.hp[-1])[:, : tr.env.scenario.n_allies] > 0).sum(1)
     np.testing.assert_array_equal(alive_end, np.asarray(ev["allies_alive"]))
+
+
+def test_entropy_schedule_by_hand(tiny):
+    """ent_coef_final None: ent_coef at every update; a number: linear over ent_anneal_steps
+    decisions from ent_coef to it, then held, negative values included; and the loss uses the
+    bonus it is given."""
+    tr, state, batch, _ = tiny
+    per_update = N_BATTLES * N_STEPS
+    cfg = dataclasses.replace(tr.parts.config, ent_coef=0.001)
+    assert [float(train.entropy_coefficient(cfg, u)) for u in (0, 7, 10_000)] == [float(np.float32(0.001))] * 3
+    sched = dataclasses.replace(cfg, ent_coef_final=-0.009, ent_anneal_steps=per_update * 10)
+    got = [float(train.entropy_coefficient(sched, u)) for u in (0, 5, 10, 20)]
+    np.testing.assert_allclose(got, [0.001, -0.004, -0.009, -0.009], rtol=1e-5)
+    # a bonus larger by 0.01 lowers the loss by 0.01 x the entropy
+    parts = tr.parts
+    mb = jax.tree_util.tree_map(lambda a: a[0], train.minibatches(parts, batch, jax.random.PRNGKey(2)))
+    key = jax.random.PRNGKey(3)
+    base, aux = train.loss(parts, state.params, state.batch_stats, mb, key)
+    more, _ = train.loss(parts, state.params, state.batch_stats, mb, key, jnp.float32(parts.config.ent_coef + 0.01))
+    np.testing.assert_allclose(float(base - more), 0.01 * float(aux.entropy), rtol=1e-3)

@@ -236,6 +236,9 @@ def test_a_bad_config_dict_names_what_is_wrong(mutate, match):
         ("lr_schedule", "anneal_fixed", "anneal_fixed"),
         ("lr_anneal_steps", "1000000", 1000000),
         ("discount_shaping", "true", True),
+        ("ent_coef_final", "-0.01", -0.01),
+        ("ent_coef_final", "None", None),
+        ("ent_anneal_steps", "600000", 600000),
     ],
 )
 def test_override_parses_to_the_fields_type(path, text, want):
@@ -274,6 +277,8 @@ def test_override_sets_an_optional_field_back_to_none():
         ("lr_schedule", "cosine", r"TrainConfig.lr_schedule must be one of .*'anneal_fixed'.*got 'cosine'"),
         ("lr_anneal_steps", "0", r"TrainConfig.lr_anneal_steps must be an integer >= 1, got 0"),
         ("discount_shaping", "yes", r"discount_shaping must be true or false, got 'yes'"),
+        ("ent_coef_final", "-2", r"TrainConfig.ent_coef_final must be >= -1.0 and <= 1.0, got -2"),
+        ("ent_anneal_steps", "0", r"TrainConfig.ent_anneal_steps must be an integer >= 1, got 0"),
     ],
 )
 def test_override_errors_name_the_path_and_what_is_allowed(path, text, match):

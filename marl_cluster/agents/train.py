@@ -307,25 +307,37 @@ def advantages(parts: Parts, ro: Rollout) -> Batch:
                  target=target)
 
 
-def loss(parts: Parts, params: dict, batch_stats: dict, mb: Batch, key: jax.Array):
-    """The PPO loss on one minibatch (its advantages already normalised): (total, LossAux)."""
+def entropy_coefficient(config: TrainConfig, update) -> jnp.ndarray:
+    """The entropy bonus at update `update` (0-based): `ent_coef`, or with `ent_coef_final` the
+    linear schedule from `ent_coef` to it over `ent_anneal_steps` decisions, then held."""
+    if config.ent_coef_final is None:
+        return jnp.float32(config.ent_coef)
+    frac = jnp.minimum(jnp.asarray(update, jnp.float32) * config.steps_per_update / config.ent_anneal_steps, 1.0)
+    return jnp.float32(config.ent_coef) + frac * jnp.float32(config.ent_coef_final - config.ent_coef)
+
+
+def loss(parts: Parts, params: dict, batch_stats: dict, mb: Batch, key: jax.Array, ent_coef=None):
+    """The PPO loss on one minibatch (its advantages already normalised): (total, LossAux).
+    `ent_coef`: this update's entropy bonus (`entropy_coefficient`); None: `TrainConfig.ent_coef`."""
     cfg = parts.config
+    ent_coef = cfg.ent_coef if ent_coef is None else ent_coef
     obs = jax.vmap(parts.buffer.load)(mb.source)
     logits, value, new_stats = forward(parts, variables_of(parts, params, batch_stats), obs, train=True)
     log_prob = parts.dist.log_prob(logits, mb.raw_action)
     pl, clip_frac = ppo.policy_loss(log_prob, mb.log_prob, mb.advantage, obs.mask, cfg.clip_eps)
     vl = ppo.value_loss(value, mb.value, mb.target, cfg.clip_eps)
     ent = ppo.masked_mean(parts.dist.entropy(logits, key), obs.mask)
-    total = pl + cfg.vf_coef * vl - cfg.ent_coef * ent
+    total = pl + cfg.vf_coef * vl - ent_coef * ent
     return total, LossAux(policy_loss=pl, value_loss=vl, entropy=ent, clip_frac=clip_frac, batch_stats=new_stats)
 
 
-def optimiser_step(parts: Parts, learner: LearnerState, mb: Batch) -> tuple[LearnerState, MinibatchStats]:
-    """One clipped-gradient Adam step on one minibatch."""
+def optimiser_step(parts: Parts, learner: LearnerState, mb: Batch,
+                   ent_coef=None) -> tuple[LearnerState, MinibatchStats]:
+    """One clipped-gradient Adam step on one minibatch (`ent_coef` as in `loss`)."""
     key, k_ent = jax.random.split(learner.key)
     mb = mb.replace(advantage=(mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8))
     grad_fn = jax.value_and_grad(functools.partial(loss, parts), has_aux=True)
-    (_, aux), grads = grad_fn(learner.params, learner.batch_stats, mb, k_ent)
+    (_, aux), grads = grad_fn(learner.params, learner.batch_stats, mb, k_ent, ent_coef)
     updates, opt_state = parts.tx.update(grads, learner.opt_state, learner.params)
     new = LearnerState(
         params=optax.apply_updates(learner.params, updates),
@@ -358,11 +370,12 @@ def minibatches(parts: Parts, batch: Batch, key: jax.Array) -> Batch:
     return jax.tree_util.tree_map(gather, batch)
 
 
-def epoch(parts: Parts, learner: LearnerState, batch: Batch) -> tuple[LearnerState, MinibatchStats]:
+def epoch(parts: Parts, learner: LearnerState, batch: Batch,
+          ent_coef=None) -> tuple[LearnerState, MinibatchStats]:
     """One pass over the batch: shuffle into minibatches, one optimiser step each."""
     key, k_perm = jax.random.split(learner.key)
     shuffled = minibatches(parts, batch, k_perm)
-    return jax.lax.scan(functools.partial(optimiser_step, parts), learner.replace(key=key), shuffled,
+    return jax.lax.scan(lambda ls, mb: optimiser_step(parts, ls, mb, ent_coef), learner.replace(key=key), shuffled,
                         unroll=parts.unroll)
 
 
@@ -372,7 +385,8 @@ def update(parts: Parts, state: TrainState) -> tuple[TrainState, UpdateMetrics]:
     batch = advantages(parts, ro)
     learner = LearnerState(params=state.params, batch_stats=state.batch_stats, opt_state=state.opt_state,
                            key=ro.carry.key)
-    learner, stats = jax.lax.scan(lambda ls, _: epoch(parts, ls, batch), learner, None,
+    ent_coef = entropy_coefficient(parts.config, state.update)
+    learner, stats = jax.lax.scan(lambda ls, _: epoch(parts, ls, batch, ent_coef), learner, None,
                                   length=parts.config.n_epochs, unroll=parts.unroll)
     stats = jax.tree_util.tree_map(jnp.mean, stats)
     info, done = ro.traj.info, ro.traj.done
