@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 
 from benchmarks.common import run_grid
+from marl_cluster import parallel
 
 COLUMNS = [
     ("map", ""),
@@ -38,7 +38,7 @@ def measure(map_name: str, batch: int, devices: int, chunk: int, ticks: int, fra
     """Time `ticks` world ticks of `batch` 45-vs-45 battles (run in a fresh process)."""
     from marl_cluster import parallel
 
-    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    parallel.use_host_devices(max(devices, parallel.usable_cores()))
     import time
 
     import jax
@@ -92,7 +92,7 @@ def measure_decision(map_name: str, batch: int, devices: int, resolution: int, k
     battles, and separately its physics and its clustering + rasterising."""
     from marl_cluster import parallel
 
-    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    parallel.use_host_devices(max(devices, parallel.usable_cores()))
     import time
 
     import jax
@@ -157,7 +157,7 @@ def measure_jaxmarl(map_name: str, batch: int, devices: int, resolution: int, k:
     flat observations) against `ClusterEnv.step` given the same group actions, on `batch` battles."""
     from marl_cluster import parallel
 
-    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    parallel.use_host_devices(max(devices, parallel.usable_cores()))
     import time
 
     import jax
@@ -225,7 +225,7 @@ def measure_vs_smax(batch: int, devices: int, ticks: int, repeats: int, chunk: i
     """
     from marl_cluster import parallel
 
-    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    parallel.use_host_devices(max(devices, parallel.usable_cores()))
     import statistics
     import time
 
@@ -325,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.env_throughput", description=__doc__.splitlines()[0])
     ap.add_argument("--maps", nargs="+", default=["flat", "hill", "defense"])
     ap.add_argument("--batches", nargs="+", type=int, default=[256, 1024, 4096])
-    ap.add_argument("--devices", nargs="+", type=int, default=[os.cpu_count() or 1],
+    ap.add_argument("--devices", nargs="+", type=int, default=[parallel.usable_cores()],
                     help="device counts to compare (default: one per core)")
     ap.add_argument("--chunk", type=int, default=128, help="battles per cache chunk")
     ap.add_argument("--ticks", type=int, default=320, help="world ticks timed per run")

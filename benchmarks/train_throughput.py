@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 
 from benchmarks.common import emit, run_grid
+from marl_cluster import parallel
 
 COLUMNS = [
     ("map", ""), ("preset", ""), ("decomposition", ""), ("groups", "d"), ("battles", "d"), ("devices", "d"),
@@ -59,7 +59,7 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
     """Time `repeats` PPO updates of one configuration (in a fresh process)."""
     from marl_cluster import parallel
 
-    parallel.use_host_devices(max(devices, os.cpu_count() or 1))
+    parallel.use_host_devices(max(devices, parallel.usable_cores()))
     from benchmarks.common import peak_rss_mb, time_compiled
 
     cfg, groups, update, state, compile_s = build(map_name, preset, k, battles, devices, buffer)
@@ -86,7 +86,7 @@ def interleave(map_name: str, grid: list[tuple], repeats: int) -> list[dict]:
     docstring); one row per configuration with its median seconds per update."""
     from marl_cluster import parallel
 
-    parallel.use_host_devices(max(max(g[3] for g in grid), os.cpu_count() or 1))
+    parallel.use_host_devices(max(max(g[3] for g in grid), parallel.usable_cores()))
     import statistics
     import time
 
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", nargs="+", default=["fast", "paper"])
     ap.add_argument("--ks", nargs="+", type=int, default=[4, 45], help="groups; 45 = independent")
     ap.add_argument("--battles", nargs="+", type=int, default=[256])
-    ap.add_argument("--devices", nargs="+", type=int, default=[os.cpu_count() or 1],
+    ap.add_argument("--devices", nargs="+", type=int, default=[parallel.usable_cores()],
                     help="device counts to compare (default: one per core)")
     ap.add_argument("--buffers", nargs="+", default=["images"], help="images | units")
     ap.add_argument("--repeats", type=int, default=3, help="timed updates per configuration")

@@ -15,15 +15,25 @@ from collections.abc import Callable
 BATTLE_AXIS = "battles"
 
 
+def usable_cores() -> int:
+    """The cores this process may run on: its CPU affinity (`taskset`, a container's cpuset), not
+    the machine's count, so that a process pinned to one core gets one device and not a device
+    per core of the machine all sharing that one core."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):  # no affinity on this platform
+        return os.cpu_count() or 1
+
+
 def use_host_devices(n: int | None = None) -> None:
-    """Ask XLA for `n` CPU devices (default: one per core). Must run before JAX is imported;
-    does nothing if the user already set the device count in XLA_FLAGS."""
+    """Ask XLA for `n` CPU devices (default: one per usable core, `usable_cores`). Must run before
+    JAX is imported; does nothing if the user already set the device count in XLA_FLAGS."""
     if "jax" in sys.modules:
         return
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" in flags:
         return
-    n = n or os.cpu_count() or 1
+    n = n or usable_cores()
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 

@@ -174,3 +174,22 @@ def test_a_peer_killed_mid_run_stops_the_other_with_one_line_and_both_resume(tmp
     with open(os.path.join(out, "metrics.csv")) as f:
         updates = [int(float(line.split(",")[1])) for line in f.readlines()[1:]]
     assert updates == list(range(1, 9))
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs CPU affinity and at least 2 usable cores")
+def test_a_process_pinned_to_one_core_gets_one_device():
+    """`parallel.use_host_devices` counts the cores the process may run on, not the machine's: a
+    process pinned to one core (taskset) gets one XLA device, not one per core of the machine
+    all sharing that core."""
+    probe = ("from marl_cluster import parallel; parallel.use_host_devices(); import jax; "
+             "print(jax.local_device_count())")
+    env = _env()
+    core = min(os.sched_getaffinity(0))
+    pinned = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True,
+                            timeout=120, preexec_fn=lambda: os.sched_setaffinity(0, {core}))
+    assert pinned.returncode == 0, pinned.stderr[-2000:]
+    assert pinned.stdout.split()[-1] == "1"
+    free = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert free.stdout.split()[-1] == str(len(os.sched_getaffinity(0)))
