@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
             runs.check_writable(out)
             resume = runs.prepare_run_dir(out, config_to_dict(cfg), args.resume)
             runs.write_launch(out, dist.num_processes)
+        distributed.check_shared_dir(out)  # a hang otherwise, at the first checkpoint
         if resume and os.path.exists(os.path.join(out, "metrics.csv")):
             runs.read_metrics(out)  # garbled rows stop the run here, before anything compiles
     except ValueError as e:

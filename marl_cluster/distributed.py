@@ -121,3 +121,45 @@ def host_copy(tree):
         return np.asarray(a)
 
     return jax.tree_util.tree_map(one, tree)
+
+
+SHARED_TOKEN = ".shared_dir_token"  # written by process 0 into the run directory
+
+
+def check_shared_dir(out: str) -> None:
+    """Every process of a multi-process run must be given the same run directory on a filesystem
+    they all see: orbax's checkpoints wait for every process's part in that directory, so
+    processes given different directories would wait for each other for good. Process 0 writes a
+    random token into `out`; every process reads its own `out` and compares it with process 0's
+    token (broadcast); if any process misses it, every process raises the same ValueError, before
+    anything compiles. Nothing for a single process. Call after process 0 has prepared `out`."""
+    import jax
+
+    if jax.process_count() == 1:
+        return
+    import secrets
+
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    path = os.path.join(out, SHARED_TOKEN)
+    mine = np.zeros(16, np.uint8)
+    if is_primary():
+        token = secrets.token_bytes(16)
+        with open(path + ".tmp", "wb") as f:
+            f.write(token)
+        os.replace(path + ".tmp", path)
+        mine = np.frombuffer(token, np.uint8).copy()
+    want = np.asarray(multihost_utils.broadcast_one_to_all(mine)).astype(np.uint8).tobytes()
+    try:
+        with open(path, "rb") as f:
+            seen = f.read()
+    except OSError:
+        seen = b""
+    ok = np.asarray(multihost_utils.process_allgather(np.int32(seen == want)))
+    if not ok.all():
+        lost = [int(i) for i in np.flatnonzero(ok == 0)]
+        raise ValueError(
+            f"the processes of this run do not share one run directory: process(es) {lost} of "
+            f"{jax.process_count()} do not see process 0's files in their --out (this process: {out!r}). "
+            "Give every process the same --out, on a filesystem they all see")

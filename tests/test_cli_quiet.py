@@ -15,7 +15,8 @@ CLIS = tuple(
     f"experiments.{c}" for c in ("run", "evaluate", "replay", "sweep", "report", "lanes", "tune", "acceptance")
 ) + tuple(
     f"benchmarks.{c}"
-    for c in ("env_throughput", "kmeans_throughput", "train_throughput", "update_profile", "eval_throughput"))
+    for c in ("env_throughput", "kmeans_throughput", "train_throughput", "update_profile", "eval_throughput",
+              "scale_out"))
 
 IMPORT_ALL = """
 import importlib, pkgutil

@@ -193,3 +193,24 @@ def test_a_process_pinned_to_one_core_gets_one_device():
     free = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=120)
     assert free.stdout.split()[-1] == str(len(os.sched_getaffinity(0)))
+
+
+@pytest.mark.slow  # two tiny JAX processes that stop before compiling (~30 s on 2 cores)
+def test_processes_given_different_run_directories_fail_clearly_instead_of_hanging(tmp_path):
+    """Orbax's checkpoints wait for every process's part in one shared directory, so two processes
+    given different --out used to wait for each other for good at the first checkpoint. Now both
+    exit 2 at the start with one line that says so."""
+    port = _free_port()
+    procs = []
+    for pid in (0, 1):
+        args = ["skirmish", "--preset", "smoke", "--battles", "8", "--total-steps", "64", "--updates-per-chunk", "1",
+                "--set", "n_steps=4", "--set", "n_minibatches=2", "--eval-episodes", "2", "--no-gif",
+                "--out", str(tmp_path / f"run{pid}"), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                "--process-id", str(pid), "--dist-timeout", "30"]
+        procs.append(subprocess.Popen([sys.executable, "-m", "experiments.run", *args], env=_env(), cwd=ROOT,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 2, err[-2000:]
+        assert "do not share one run directory" in err.strip().splitlines()[-1]
+    assert not os.path.exists(tmp_path / "run0" / "checkpoints" / "latest")
