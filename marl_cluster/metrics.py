@@ -192,8 +192,8 @@ class TensorBoard:
 
 
 def seed_band(rows: list[dict], key: str):
-    """(steps, mean, lo, hi) of `key` over seeds per chunk, keeping only chunks where some seed has
-    a finite value (chunks in which no episode ended have no rate)."""
+    """(steps, mean) of `key` over seeds per chunk, keeping only chunks where some seed has a
+    finite value (chunks in which no episode ended have no rate)."""
     seeds = sorted({int(r["seed"]) for r in rows})
     steps = sorted({int(r["env_steps"]) for r in rows})
     grid = np.full((len(seeds), len(steps)), np.nan)
@@ -201,9 +201,9 @@ def seed_band(rows: list[dict], key: str):
         grid[seeds.index(int(r["seed"])), steps.index(int(r["env_steps"]))] = r[key]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        mean, lo, hi = np.nanmean(grid, 0), np.nanmin(grid, 0), np.nanmax(grid, 0)
+        mean = np.nanmean(grid, 0)
     ok = np.isfinite(mean)
-    return np.asarray(steps)[ok], mean[ok], lo[ok], hi[ok]
+    return np.asarray(steps)[ok], mean[ok]
 
 
 def seed_curves(rows: list[dict], key: str, x: str = "env_steps") -> list[tuple[np.ndarray, np.ndarray]]:
@@ -251,7 +251,7 @@ def plot_curves(curves: dict[str, list[dict]], path: str, title: str = "",
             for a, b in per_seed:
                 ax.plot(a, b, "-", lw=0.7, alpha=0.45, color=color)
             if x == "env_steps":
-                steps, mean, _, _ = seed_band(rows, key)
+                steps, mean = seed_band(rows, key)
             else:
                 steps, values = on_common_grid([a for a, _ in per_seed], [b for _, b in per_seed])
                 mean = values.mean(0)
