@@ -96,28 +96,33 @@ def _collide(x, y, mx, my, r, step, chased):
         smaller than a step. A ranged unit chases only targets beyond its range, far outside the
         blocking distance, so for it the exception never applies.
       * Every overlapping pair is pushed apart by half its overlap each.
-    Sums over neighbours are matrix products, sum_j w_ij (p_j - p_i) = (w @ p)_i - p_i sum_j w_ij,
-    so only the [U, U] weights are materialised.
+
+    The [U, U] pair arrays are laid out [j, i]: column i holds what unit i sees of every other
+    unit j. Sums over neighbours are then products of a [3, U] row block with them,
+    sum_j w_ji (p_j - p_i) = (P @ w)_i - p_i (1 @ w)_i with P = [x; y; 1], which XLA's CPU
+    backend runs as one wide matrix product per weight matrix; the [U, U] @ [U, 2] form it
+    replaces (a matrix-vector shape) was slower (docs/performance.md).
     """
     iu = jnp.arange(x.shape[0])
     off_diag = iu[:, None] != iu[None, :]
     jx = x + iu.astype(jnp.float32) * 1e-5  # coincident units still get a direction
-    cx, cy = jx[None, :] - jx[:, None], y[None, :] - y[:, None]  # p_j - p_i
+    cx, cy = jx[:, None] - jx[None, :], y[:, None] - y[None, :]  # [j, i]: p_j - p_i
     d2 = jnp.maximum(cx * cx + cy * cy, 1e-12)
     d = jnp.sqrt(d2)
     rr = r[:, None] + r[None, :]
     push = jnp.where(off_diag, jnp.maximum(rr - d, 0.0) / d, 0.0)  # overlap / distance
-    toward = mx[:, None] * cx + my[:, None] * cy  # m_i . (p_j - p_i)
+    toward = mx[None, :] * cx + my[None, :] * cy  # m_i . (p_j - p_i)
     reach = rr + step[:, None] + step[None, :]
-    blocks = off_diag & (iu[None, :] != chased[:, None])
+    blocks = off_diag & (iu[:, None] != chased[None, :])
     block = jnp.where(blocks & (d < reach) & (toward > 0.0), toward / d2, 0.0)
-    p = jnp.stack([jx, y], axis=1)
-    away = p * push.sum(1)[:, None] - push @ p  # sum_j push_ij (p_i - p_j)
-    along = block @ p - p * block.sum(1)[:, None]  # sum_j block_ij (p_j - p_i)
-    nmx, nmy = mx - along[:, 0], my - along[:, 1]
+    p = jnp.stack([jx, y, jnp.ones_like(y)])  # [3, U]
+    pw, pb = p @ push, p @ block  # [3, U] each: sum_j w_ji x_j, sum_j w_ji y_j, sum_j w_ji
+    away_x, away_y = jx * pw[2] - pw[0], y * pw[2] - pw[1]  # sum_j push_ji (p_i - p_j)
+    along_x, along_y = pb[0] - jx * pb[2], pb[1] - y * pb[2]  # sum_j block_ji (p_j - p_i)
+    nmx, nmy = mx - along_x, my - along_y
     keep = nmx * mx + nmy * my > 0.0  # several blockers can over-correct: never walk backwards
-    return (x + jnp.where(keep, nmx, 0.0) + 0.5 * away[:, 0],
-            y + jnp.where(keep, nmy, 0.0) + 0.5 * away[:, 1])
+    return (x + jnp.where(keep, nmx, 0.0) + 0.5 * away_x,
+            y + jnp.where(keep, nmy, 0.0) + 0.5 * away_y)
 
 
 def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
@@ -191,7 +196,15 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     max_step = u.speed * params.dt
     scale = jnp.where(moves & (dist > 1e-6), jnp.minimum(max_step, dist) / jnp.maximum(dist, 1e-6), 0.0)
     still_alive = health > 0.0
-    r = jnp.where(still_alive, u.radius, -1e3)  # dead units touch nothing
+    # units dead at the start of the tick touch nothing; one killed during it still takes up its
+    # place for this tick's moves, as every other choice of the tick is made from its start. (Why
+    # not the end-of-tick health: XLA's CPU fuser then recomputes the whole damage arithmetic for
+    # every one of the U x U pairs, which made the collision pass 1.4x slower.)
+    # dead units touch nothing. sqrt(h) > 0 is h > 0 for the non-negative health, but a square
+    # root is an op XLA's CPU fuser will not copy into each of its U x U consumers: with the plain
+    # test it recomputed the whole damage arithmetic above for every pair, and the collision pass
+    # was much slower (docs/performance.md)
+    r = jnp.where(jnp.sqrt(health) > 0.0, u.radius, -1e3)
     # slide the intended move along walls first, so neighbours block the move it really makes
     sx, sy = terrain.push_out_xy(x, y, x + mx * scale, y + my * scale, u.radius, params.terrain)
     nx, ny = _collide(x, y, sx - x, sy - y, r, max_step, jnp.where(chase, near, -1))
