@@ -183,13 +183,15 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
         # presses against the wall for good, so inside a gate's rectangle it walks to the gate's
         # waypoint (beyond the wall's gap) instead, firing at what comes into range on the way
         g = params.gates
-        ex, ey = x[na:, None], y[na:, None]
-        inside = (ex >= g[:, 0]) & (ex <= g[:, 2]) & (ey >= g[:, 1]) & (ey <= g[:, 3])  # [E, Q]
-        which = jnp.argmax(inside, axis=1)
-        gated = inside.any(axis=1)
-        gx = gx.at[na:].set(jnp.where(gated, g[which, 4], gx[na:]))
-        gy = gy.at[na:].set(jnp.where(gated, g[which, 5], gy[na:]))
-        chase = chase.at[na:].set(chase[na:] & ~gated)
+        # over all units with the allies masked out, not `.at[na:].set` on the enemies' part: an
+        # update-slice that XLA fuses into the collision pass's U x U loop stops it vectorising
+        is_enemy = jnp.arange(x.shape[0]) >= na
+        inside = (x[:, None] >= g[:, 0]) & (x[:, None] <= g[:, 2]) & (y[:, None] >= g[:, 1]) & (y[:, None] <= g[:, 3])
+        which = jnp.argmax(inside, axis=1)  # [U]; the first gate the unit is in
+        gated = inside.any(axis=1) & is_enemy
+        gx = jnp.where(gated, g[which, 4], gx)
+        gy = jnp.where(gated, g[which, 5], gy)
+        chase = chase & ~gated
     moves = (health > 0.0) & ~fire & (stance != Stance.HOLD) & ~(attack & in_range)
     mx, my = gx - x, gy - y
     dist = jnp.sqrt(mx * mx + my * my)
