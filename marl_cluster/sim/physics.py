@@ -198,14 +198,10 @@ def tick(state: BattleState, params: SimParams) -> tuple[BattleState, TickInfo]:
     max_step = u.speed * params.dt
     scale = jnp.where(moves & (dist > 1e-6), jnp.minimum(max_step, dist) / jnp.maximum(dist, 1e-6), 0.0)
     still_alive = health > 0.0
-    # units dead at the start of the tick touch nothing; one killed during it still takes up its
-    # place for this tick's moves, as every other choice of the tick is made from its start. (Why
-    # not the end-of-tick health: XLA's CPU fuser then recomputes the whole damage arithmetic for
-    # every one of the U x U pairs, which made the collision pass 1.4x slower.)
-    # dead units touch nothing. sqrt(h) > 0 is h > 0 for the non-negative health, but a square
-    # root is an op XLA's CPU fuser will not copy into each of its U x U consumers: with the plain
-    # test it recomputed the whole damage arithmetic above for every pair, and the collision pass
-    # was much slower (docs/performance.md)
+    # units dead after this tick's damage touch nothing. sqrt(h) > 0 is h > 0 for the non-negative
+    # health, but a square root is an op XLA's CPU fuser will not copy into each of its U x U
+    # consumers: with the plain test it recomputed the whole damage arithmetic above for every
+    # pair, and the tick ran about 1.5x slower (docs/performance.md)
     r = jnp.where(jnp.sqrt(health) > 0.0, u.radius, -1e3)
     # slide the intended move along walls first, so neighbours block the move it really makes
     sx, sy = terrain.push_out_xy(x, y, x + mx * scale, y + my * scale, u.radius, params.terrain)
