@@ -100,3 +100,49 @@ def test_coincident_units_separate_without_nan():
     s1, _ = tick(state, sc.params)
     d = float(jnp.linalg.norm(s1.pos[0] - s1.pos[1]))
     assert np.isfinite(d) and d == pytest.approx(2 * STALKER.radius, abs=1e-4)
+
+
+def _collide_reference(x, y, mx, my, r, step, chased):
+    """The collision rule of `physics._collide`, pair by pair in float64, as its docstring states it."""
+    n = len(x)
+    jx = x + np.arange(n) * 1e-5
+    out_x, out_y = np.array(x, np.float64), np.array(y, np.float64)
+    for i in range(n):
+        away, along = np.zeros(2), np.zeros(2)
+        for j in range(n):
+            if j == i:
+                continue
+            c = np.array([jx[j] - jx[i], y[j] - y[i]])
+            d2 = max(c @ c, 1e-12)
+            d = np.sqrt(d2)
+            rr = r[i] + r[j]
+            away -= max(rr - d, 0.0) / d * c  # pushed apart by the overlap
+            toward = mx[i] * c[0] + my[i] * c[1]
+            if j != chased[i] and d < rr + step[i] + step[j] and toward > 0.0:
+                along += toward / d2 * c  # the part of the move into a near unit
+        nm = np.array([mx[i], my[i]]) - along
+        keep = nm @ np.array([mx[i], my[i]]) > 0.0
+        out_x[i] += (nm[0] if keep else 0.0) + 0.5 * away[0]
+        out_y[i] += (nm[1] if keep else 0.0) + 0.5 * away[1]
+    return out_x, out_y
+
+
+def test_the_collision_pass_matches_a_pair_by_pair_reference_on_random_crowds():
+    from marl_cluster.sim.physics import _collide
+
+    rng = np.random.default_rng(7)
+    n, batch = 14, 16
+    x = rng.uniform(0.0, 4.0, (batch, n)).astype(np.float32)  # a tight crowd: many overlaps
+    y = rng.uniform(0.0, 4.0, (batch, n)).astype(np.float32)
+    ang = rng.uniform(0.0, 2 * np.pi, (batch, n))
+    mx, my = (0.26 * np.cos(ang)).astype(np.float32), (0.26 * np.sin(ang)).astype(np.float32)
+    r = np.where(rng.random((batch, n)) < 0.2, -1e3, 0.625).astype(np.float32)  # a fifth dead
+    step = np.full((batch, n), 0.26, np.float32)
+    chased = rng.integers(-1, n, (batch, n)).astype(np.int32)
+    got_x, got_y = jax.jit(jax.vmap(_collide))(x, y, mx, my, r, step, chased)
+    for b in range(batch):
+        ref_x, ref_y = _collide_reference(x[b], y[b], mx[b], my[b], r[b], step[b], chased[b])
+        np.testing.assert_allclose(np.asarray(got_x[b]), ref_x, atol=2e-4)
+        np.testing.assert_allclose(np.asarray(got_y[b]), ref_y, atol=2e-4)
+    one_x, _ = jax.jit(_collide)(x[3], y[3], mx[3], my[3], r[3], step[3], chased[3])  # unbatched, same
+    np.testing.assert_allclose(np.asarray(one_x), np.asarray(got_x[3]), atol=1e-5)
