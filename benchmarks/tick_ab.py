@@ -42,14 +42,45 @@ def load_physics_at(rev: str, repo: str):
     if p.returncode != 0:
         raise ValueError(f"--against {rev!r}: git cannot show {PHYSICS} at that revision "
                          f"({(p.stderr.strip().splitlines() or ['no message'])[-1]})")
-    tmp = tempfile.NamedTemporaryFile("w", suffix="_physics.py", delete=False)
-    tmp.write(p.stdout)
-    tmp.close()
-    spec = importlib.util.spec_from_file_location(f"physics_at_{rev.replace('~', '_')}", tmp.name)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    os.unlink(tmp.name)
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "physics.py")
+        with open(path, "w") as f:
+            f.write(p.stdout)
+        spec = importlib.util.spec_from_file_location(f"physics_at_{rev.replace('~', '_')}", path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
     return mod
+
+
+FRAME_SKIP = 8  # ticks per scripted decision
+
+
+def blob_battles(map_name: str, battles: int, chunk: int, n_ticks: int):
+    """The battles both entry points play: `battles` fresh battles of `map_name` under its scripted
+    blob, and `make(tick)`, a jitted function of them that plays `n_ticks` ticks with `tick` in
+    place of `physics.tick`."""
+    import jax
+
+    from marl_cluster.sim import maps, rollout, scripted
+
+    scenario = maps.make_scenario(map_name)
+    controller = scripted.get_controller("blob", map_name)
+    saved = rollout.physics.tick
+
+    def make(tick):
+        def run(state):
+            rollout.physics.tick = tick  # read at trace time by rollout.run_ticks_kept
+            try:
+                def body(s, _):
+                    return rollout.batched_decision_step(s, scenario, controller, FRAME_SKIP, chunk)[0], None
+
+                return jax.lax.scan(body, state, None, length=n_ticks // FRAME_SKIP)[0]
+            finally:
+                rollout.physics.tick = saved
+
+        return jax.jit(run)
+
+    return rollout.reset_batch(jax.random.PRNGKey(0), scenario, battles), make
 
 
 def measure(map_name: str, ticks: dict, battles: int, chunk: int, rounds: int, n_ticks: int = 320) -> dict:
@@ -58,27 +89,7 @@ def measure(map_name: str, ticks: dict, battles: int, chunk: int, rounds: int, n
     import jax
     import jax.numpy as jnp
 
-    from marl_cluster.sim import maps, rollout, scripted
-
-    scenario = maps.make_scenario(map_name)
-    controller = scripted.get_controller("blob", map_name)
-    frame_skip = 8
-    saved = rollout.physics.tick
-
-    def make(tick):
-        def run(state):
-            rollout.physics.tick = tick  # read at trace time by rollout.run_ticks_kept
-            try:
-                def body(s, _):
-                    return rollout.batched_decision_step(s, scenario, controller, frame_skip, chunk)[0], None
-
-                return jax.lax.scan(body, state, None, length=n_ticks // frame_skip)[0]
-            finally:
-                rollout.physics.tick = saved
-
-        return jax.jit(run)
-
-    state = rollout.reset_batch(jax.random.PRNGKey(0), scenario, battles)
+    state, make = blob_battles(map_name, battles, chunk, n_ticks)
     fns = {name: make(t) for name, t in ticks.items()}
     finals = {name: jax.block_until_ready(f(state)) for name, f in fns.items()}  # compile + warm-up
     first = next(iter(finals.values()))
@@ -114,19 +125,10 @@ def profile(map_name: str, battles: int, chunk: int, top: int, n_ticks: int = 40
 
     import jax
 
-    from marl_cluster.sim import maps, rollout, scripted
+    from marl_cluster.sim import physics
 
-    scenario = maps.make_scenario(map_name)
-    controller = scripted.get_controller("blob", map_name)
-
-    @jax.jit
-    def run(state):
-        def body(s, _):
-            return rollout.batched_decision_step(s, scenario, controller, 8, chunk)[0], None
-
-        return jax.lax.scan(body, state, None, length=n_ticks // 8)[0]
-
-    state = rollout.reset_batch(jax.random.PRNGKey(0), scenario, battles)
+    state, make = blob_battles(map_name, battles, chunk, n_ticks)
+    run = make(physics.tick)
     jax.block_until_ready(run(state))
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d, create_perfetto_trace=True):
