@@ -225,7 +225,7 @@ class SimConfig:
 
 
 # --------------------------------------------------------------------------------------- env
-DECOMPOSITIONS = ("kmeans", "independent", "grid", "army_grid")
+DECOMPOSITIONS = ("kmeans", "kmeans_features", "independent", "grid", "army_grid")
 STANCE_NAMES = tuple(s.label for s in GROUP_STANCES)
 TERMINAL_POTENTIALS = ("zero", "final")  # EnvConfig.terminal_potential
 # the image size of an environment used on its own (EnvConfig.resolution None, no TrainConfig);
@@ -250,6 +250,13 @@ class EnvConfig:
     # k-means++ seedings of a cold start (each episode's first clustering), best inertia kept;
     # warm starts track the groups from there. 1 is cheapest: the spawn block is regular.
     kmeans_inits: int = 1
+    # decomposition 'kmeans_features': K-means on position plus each ally's unit-type one-hot times
+    # `kmeans_type_weight` and its health fraction times `kmeans_health_weight`, both in cells (two
+    # units of different types are sqrt(2) * w apart in the type coordinates; the allied block is
+    # about 6 x 13 cells, so 10 splits by type before it splits by place). A map with one ally type
+    # has no type coordinates; a weight of 0 drops its coordinates.
+    kmeans_type_weight: float = 10.0
+    kmeans_health_weight: float = 2.0
     # square observation images, R x R (the paper: 84). None: the preset's `NetConfig.resolution`
     # when trained (`TrainConfig.resolved_env`), DEFAULT_RESOLUTION when the env is used alone
     resolution: int | None = None
@@ -302,6 +309,8 @@ class EnvConfig:
             check_int(c, "k", self.k, 1)  # the upper bound, the army's size, needs the map
         check_int(c, "kmeans_iters", self.kmeans_iters, 1)
         check_int(c, "kmeans_inits", self.kmeans_inits, 1)
+        check_float(c, "kmeans_type_weight", self.kmeans_type_weight, 0.0)
+        check_float(c, "kmeans_health_weight", self.kmeans_health_weight, 0.0)
         if self.resolution is not None:
             check_int(c, "resolution", self.resolution, 8, 512)
         check_float(c, "action_scale", self.action_scale, 0.0, lo_open=True)

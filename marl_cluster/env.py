@@ -17,6 +17,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from marl_cluster.config import TRAIN_BATTLES, EnvConfig, SimConfig, TrainConfig, check_int
@@ -134,6 +135,14 @@ class ClusterEnv:
         self._decompose = decompose.make_decompose(config.decomposition, config.k, config.kmeans_iters, size,
                                                    config.kmeans_inits)
         self._stance = config.group_stance
+        # [U] each unit's type among the map's types (static), None on a one-type map: the
+        # observation's type channels and kmeans_features' type coordinates come from it
+        sc = self.scenario
+        self.unit_type = sc.type_index() if len(sc.unit_types) > 1 else None
+        na = sc.n_allies
+        types = np.zeros(na + sc.n_enemies, np.int32) if self.unit_type is None else self.unit_type
+        self.n_ally_types = len(np.unique(types[:na]))
+        self.n_enemy_types = len(np.unique(types[na:]))
 
     # ------------------------------------------------------------------ params and spaces
     def default_params(self) -> EnvParams:
@@ -158,13 +167,42 @@ class ClusterEnv:
 
     @property
     def n_world_channels(self) -> int:
-        return 3 if self.config.terrain_channel else 2
+        """Global image channels: allies by type, enemies by type (, terrain); 2 (3) on one type."""
+        return self.n_ally_types + self.n_enemy_types + (1 if self.config.terrain_channel else 0)
+
+    @property
+    def n_local_channels(self) -> int:
+        """A group image's channels: one per ally type."""
+        return self.n_ally_types
+
+    @property
+    def n_unit_features(self) -> int:
+        """Features per unit in `Observation.units`: 4, plus a type one-hot on a mixed map."""
+        return 4 if self.unit_type is None else 4 + len(self.scenario.unit_types)
 
     # ------------------------------------------------------------------ pieces
     def cluster(self, key, battle: BattleState, prev: Groups | None) -> Groups:
         """Group the living allies (warm-started from `prev` where the method uses it)."""
         na = self.scenario.n_allies
-        return self._decompose(key, battle.pos[:na], battle.alive[:na], prev)
+        features = self.cluster_features(battle) if self.config.decomposition == "kmeans_features" else None
+        return self._decompose(key, battle.pos[:na], battle.alive[:na], prev, features)
+
+    def cluster_features(self, battle: BattleState) -> jnp.ndarray:
+        """[A, F] what `kmeans_features` clusters on beside positions, in cells: each ally's type
+        one-hot times `kmeans_type_weight` (only on a map with several ally types) and its health
+        fraction times `kmeans_health_weight` (only when that weight is not 0)."""
+        cfg, na = self.config, self.scenario.n_allies
+        u = self.scenario.params.units
+        cols = []
+        if self.n_ally_types > 1 and cfg.kmeans_type_weight > 0:
+            t = self.unit_type[:na]
+            hot = (t[:, None] == np.unique(t)[None, :]).astype(np.float32)
+            cols.append(jnp.asarray(hot * cfg.kmeans_type_weight))
+        if cfg.kmeans_health_weight > 0:
+            frac = observe.health_fraction(battle.health[:na], battle.shield[:na], u.max_health[:na],
+                                           u.max_shield[:na])
+            cols.append(frac[:, None] * cfg.kmeans_health_weight)
+        return jnp.concatenate(cols, axis=1) if cols else jnp.zeros((na, 0), jnp.float32)
 
     def observe(self, battle: BattleState, groups: Groups, params: EnvParams) -> Observation:
         """The observation of a battle and its groups."""
@@ -178,7 +216,7 @@ class ClusterEnv:
         terrain = params.terrain if self.config.terrain_channel else None
         obs = observe.observe(
             pos, frac, groups, self.scenario.n_allies, params.scenario.params.size, self.config.image_resolution,
-            terrain,
+            terrain, self.unit_type,
         )
         if self.config.time_in_obs:
             if tick is None:
@@ -345,7 +383,8 @@ def make_brax_env(config: EnvConfig):
         def observation_size(self):
             r, g, c = self.env.config.image_resolution, self.env.n_groups, self.env.n_world_channels
             u = self.env.scenario.n_allies + self.env.scenario.n_enemies
-            size = {"local": (g, r, r, 1), "world": (r, r, c), "mask": (g,), "centers": (g, 2), "units": (u, 4)}
+            size = {"local": (g, r, r, self.env.n_local_channels), "world": (r, r, c), "mask": (g,),
+                    "centers": (g, 2), "units": (u, self.env.n_unit_features)}
             if self.env.config.time_in_obs:
                 size["time_left"] = ()
             return size

@@ -101,6 +101,51 @@ def test_matches_numpy_lloyd_from_same_centers(name):
     assert bool(got.alive.all())
 
 
+def typed(rng, x, n_types=2, type_weight=10.0, health_weight=2.0):
+    """Positions with an interleaved type one-hot times `type_weight` and a random health fraction
+    times `health_weight` after them: the points `kmeans_features` clusters."""
+    t = np.arange(len(x)) % n_types
+    hot = np.eye(n_types, dtype=np.float32)[t] * type_weight
+    health = rng.uniform(0.2, 1.0, (len(x), 1)).astype(np.float32) * health_weight
+    return np.concatenate([x, hot, health], axis=1).astype(np.float32), t
+
+
+@pytest.mark.parametrize("name", list(SETS))
+def test_weighted_features_match_numpy_lloyd_from_same_centers(name):
+    """On positions plus a weighted type one-hot and health (D = 5) K-means is the same Lloyd
+    iteration as the float64 reference, and with a type weight far above the army's extent every
+    cluster holds one type only."""
+    rng = np.random.default_rng(5)
+    x, t = typed(rng, SETS[name](rng), type_weight=60.0)
+    c0 = x[[0, 1, 2, 3]]  # two of each type: distinct points, no cluster starts empty
+    lab, centers, inertia = lloyd_np(x, c0, ITERS)
+    got = KM(None, x, ALL, k=4, iters=ITERS, init_centers=c0)
+    np.testing.assert_array_equal(np.asarray(got.labels), lab)
+    np.testing.assert_allclose(np.asarray(got.centers), centers, atol=1e-4, rtol=1e-6)
+    np.testing.assert_allclose(float(got.inertia), inertia, rtol=1e-5)
+    for j in range(4):
+        assert len(set(t[np.asarray(got.labels) == j])) == 1, j
+    # the positions of the centres are the members' mean positions
+    for j in range(4):
+        np.testing.assert_allclose(np.asarray(got.centers)[j, :2], x[np.asarray(got.labels) == j, :2].mean(0),
+                                   atol=1e-4)
+
+
+def test_weighted_features_cold_start_is_good_and_canonical():
+    """A cold start on D = 5 points: within 5 % of a NumPy best-of-10 (median of 10 seeds), and its
+    groups ordered by the angle of their centres' positions around the alive centroid."""
+    rng = np.random.default_rng(11)
+    x, _ = typed(rng, blobs(rng))
+    keys = jax.random.split(jax.random.PRNGKey(0), 10)
+    ref = best_of_10_np(x, 4, rng)
+    got = KM_SEEDS(keys, x, ALL, 4, ITERS)
+    assert np.median(np.asarray(got.inertia) / ref) <= 1.05
+    c = np.asarray(got.centers[0])
+    g = x[:, :2].mean(0)
+    angle = np.arctan2(c[:, 1] - g[1], c[:, 0] - g[0])
+    assert (np.diff(angle) > 0).all(), angle
+
+
 @pytest.mark.parametrize("name", list(SETS))
 def test_quality_against_best_of_10_kmeans(name):
     """What holds for one seeded run with greedy k-means++ and 15 iterations, over 10 seeds: the
@@ -292,8 +337,9 @@ def test_check_points():
     x[8] = (np.inf, 0.0)
     with pytest.raises(ValueError, match="non-finite unmasked point.*index 8"):
         check_points(x, mask)
-    with pytest.raises(ValueError, match=r"points must have shape \[N, 2\]"):
-        check_points(np.zeros((N, 3)), mask)
+    with pytest.raises(ValueError, match=r"points must have shape \[N, D\] with D >= 2"):
+        check_points(np.zeros((N, 1)), mask)
+    check_points(np.zeros((N, 5)), mask)  # positions and three features
     with pytest.raises(ValueError, match=r"mask must have shape \[N\]"):
         check_points(np.zeros((N, 2)), mask[:-1])
 

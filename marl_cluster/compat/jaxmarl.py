@@ -145,8 +145,8 @@ class JaxMARLClusterEnv(MultiAgentEnv):
         sc = self.base.scenario
         r, c = config.obs_resolution, self.base.n_world_channels
         extra = 1 if config.env.time_in_obs else 0
-        self.obs_size = r * r * (1 + c) + 3 + extra
-        self.state_size = (sc.n_allies + sc.n_enemies) * 4 + self.num_agents * 3 + extra
+        self.obs_size = r * r * (self.base.n_local_channels + c) + 3 + extra
+        self.state_size = (sc.n_allies + sc.n_enemies) * self.base.n_unit_features + self.num_agents * 3 + extra
         # no pixel of a unit channel exceeds its side's unit count (each unit's weights sum to 1),
         # no pooled terrain pixel exceeds pool^2, and the rest are fractions or flags
         high = float(max(sc.n_allies, sc.n_enemies, config.pool**2, 1))

@@ -1,10 +1,12 @@
 """Ways to split the living allies into groups, behind one interface so the trainer swaps them by
-name: `kmeans` (the paper's method), `independent` (every ally its own group, the paper's
+name: `kmeans` (the paper's method), `kmeans_features` (K-means on position plus weighted unit
+type and health, the paper's closing conjecture for mixed armies), `independent` (every ally its own group, the paper's
 baseline), `grid` (fixed rectangular sectors of the map, as in Stanescu & Buro) and `army_grid`
 (rectangular sectors of the living allies' bounding box, recomputed every decision).
 
-Every decomposition maps (key, ally positions [A, 2], ally alive [A], previous groups) to `Groups`
-with a fixed number G of groups, so shapes stay static under jit.
+Every decomposition maps (key, ally positions [A, 2], ally alive [A], previous groups, and for
+`kmeans_features` the allies' weighted features [A, F]) to `Groups` with a fixed number G of
+groups, so shapes stay static under jit.
 """
 
 from __future__ import annotations
@@ -112,19 +114,49 @@ def kmeans(key, pos, alive, k: int, iters: int, prev: Groups | None, n_init: int
     return Groups(labels=c.labels, centers=c.centers, alive=c.alive)
 
 
+def kmeans_features(key, pos, alive, features, k: int, iters: int, prev: Groups | None, n_init: int = 1) -> Groups:
+    """K-means on each ally's position and its `features` [A, F] (weighted already, in cells: a
+    feature scaled by w puts two units that differ by 1 in it w cells apart), e.g. a unit-type
+    one-hot and the health fraction (`env.ClusterEnv.cluster_features`).
+
+    The groups' `centers` are their members' mean positions, as for `kmeans`. A warm start begins
+    each group at its previous members' mean position and features as they are now (a `Groups`
+    keeps positions only; a previous group whose members all died starts at the alive centroid
+    and is re-seeded as an empty cluster would be), so group g stays the same troop. With F = 0 it
+    is `kmeans`, except for that warm start.
+    """
+    points = jnp.concatenate([pos, features], axis=1)
+    init = None
+    if prev is not None:
+        member = (prev.labels[:, None] == jnp.arange(k)[None, :]) & alive[:, None]  # [A, G]
+        n = member.sum(0)
+        mean = (member.T.astype(jnp.float32) @ jnp.where(alive[:, None], points, 0.0)) / jnp.maximum(n, 1)[:, None]
+        init = jnp.where((n > 0)[:, None], mean, jnp.nan)
+    c = km.kmeans(key, points, alive, k, iters, init, n_init)
+    return Groups(labels=c.labels, centers=c.centers[:, :2], alive=c.alive)
+
+
 def make_decompose(name: str, k: int, iters: int, size: tuple[float, float], n_init: int = 1):
-    """A function `(key, pos [A,2], alive [A], prev: Groups | None) -> Groups` for `name`
-    (`n_init`: k-means++ seedings of a cold start, kmeans only)."""
+    """A function `(key, pos [A,2], alive [A], prev: Groups | None, features=None) -> Groups` for
+    `name` (`n_init`: k-means++ seedings of a cold start, kmeans and kmeans_features only;
+    `features` [A, F]: what `kmeans_features` clusters on beside the positions, unused by the rest)."""
     if name == "kmeans":
-        return lambda key, pos, alive, prev: kmeans(key, pos, alive, k, iters, prev, n_init)
+        return lambda key, pos, alive, prev, features=None: kmeans(key, pos, alive, k, iters, prev, n_init)
+    if name == "kmeans_features":
+        def with_features(key, pos, alive, prev, features=None):
+            if features is None:
+                raise ValueError("kmeans_features needs the allies' features [A, F] (ClusterEnv.cluster_features)")
+            return kmeans_features(key, pos, alive, features, k, iters, prev, n_init)
+        return with_features
     if name == "independent":
-        return lambda key, pos, alive, prev: independent(pos, alive)
+        return lambda key, pos, alive, prev, features=None: independent(pos, alive)
     if name == "grid":
         shape = grid_shape(k, size)
         size_arr = jnp.asarray(size, jnp.float32)
-        return lambda key, pos, alive, prev: grid(pos, alive, k, size_arr, shape)
+        return lambda key, pos, alive, prev, features=None: grid(pos, alive, k, size_arr, shape)
     if name == "army_grid":
-        return lambda key, pos, alive, prev: army_grid(pos, alive, k)
-    raise ValueError(f"decomposition {name!r} is unknown; allowed: 'kmeans', 'independent', 'grid', 'army_grid'")
+        return lambda key, pos, alive, prev, features=None: army_grid(pos, alive, k)
+    raise ValueError(f"decomposition {name!r} is unknown; allowed: 'kmeans', 'kmeans_features', 'independent', "
+                     "'grid', 'army_grid'")
 
 

@@ -1,8 +1,9 @@
 """The maps (flat, hill, defense) as data, a registry, and the per-episode spawn.
 
-A map is a `MapSpec`: size, terrain rectangles, the allied block, enemy squads (formation, stance,
-goal), time limit and optional objective. `make_scenario` turns a spec plus unit counts into a
-`Scenario`: the traced `SimParams` and the spawn slots, validated before anything compiles.
+A map is a `MapSpec`: size, terrain rectangles, the allied block and its unit types, enemy squads
+(formation, stance, goal, unit type), time limit and optional objective. `make_scenario` turns a
+spec plus unit counts into a `Scenario`: the traced `SimParams` and the spawn slots, validated
+before anything compiles.
 Adding a map is adding one `MapSpec` to `MAPS`.
 """
 
@@ -29,13 +30,14 @@ class Squad:
     """A group of enemies spawned together with one standing order.
 
     `goal` None means "stay at the spawn point"; `share` is this squad's fraction of the enemies
-    when the map has no random split.
+    when the map has no random split; `unit` its unit type (None: the map's `unit`).
     """
 
     formation: Formation
     stance: Stance | str = Stance.ATTACK_MOVE  # a `config.Stance` or its label ('hold')
     goal: tuple[float, float] | None = None
     share: float = 1.0
+    unit: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +52,11 @@ class MapSpec:
     n_allies: int = 45
     terrain: tuple[tuple[float, float, float, float], ...] = ()
     time_limit_s: float = 60.0
-    unit: str = "stalker"
+    unit: str = "stalker"  # every unit's type unless `ally_units` or a squad's `unit` says otherwise
+    # the allied block's mix as (unit type, share) pairs, e.g. (("stalker", 0.6), ("zealot", 0.4));
+    # the types are spread evenly over the block's slots (`interleave`), so that every part of the
+    # block holds the mix and grouping by position alone cannot separate them. Empty: all `unit`.
+    ally_units: tuple[tuple[str, float], ...] = ()
     army_jitter: float = 1.5  # whole-army shift per episode, uniform in [-j, j] per axis
     unit_jitter: float = 0.15  # per-unit shift per episode
     # random split: squad 0 gets a uniform integer fraction in [lo, hi] of the enemies, squad 1 the rest
@@ -218,6 +224,19 @@ class Scenario:
     params: SimParams
     spawn: Spawn
     name: str = struct.field(pytree_node=False, default="")
+    # every unit's type name, allies first (static: what the observation's type channels and the
+    # type features of `kmeans_features` are built from)
+    composition: tuple[str, ...] = struct.field(pytree_node=False, default=())
+
+    @property
+    def unit_types(self) -> tuple[str, ...]:
+        """The distinct type names on the map, in order of first appearance (allies first)."""
+        return tuple(dict.fromkeys(self.composition))
+
+    def type_index(self) -> np.ndarray:
+        """[U] int32 each unit's index into `unit_types`."""
+        order = {t: i for i, t in enumerate(self.unit_types)}
+        return np.asarray([order[t] for t in self.composition], np.int32)
 
     @property
     def n_allies(self) -> int:
@@ -264,7 +283,8 @@ def make_scenario(
     enemy_targeting = Targeting.parse(enemy_targeting, "enemy_targeting")
     for s in spec.squads:
         Stance.parse(s.stance, f"map {spec.name!r}: squad stance")
-    ut = unit_type(spec.unit)
+    composition = _composition(spec, na, ne)
+    radius = max(unit_type(t).radius for t in set(composition))
     rects = np.asarray(spec.terrain, np.float32).reshape(-1, 4)
     for r in rects:
         if min(r[2] - r[0], r[3] - r[1]) < terrain.MIN_THICKNESS:
@@ -275,13 +295,13 @@ def make_scenario(
     ally_slots = spec.allies.slots(na)
     squad_slots = np.stack([s.formation.slots(ne) for s in spec.squads])
     # with a random split every squad may receive all enemies, so check every squad's full layout
-    capacity = _placeable(spec, ally_slots, squad_slots, ut.radius)
+    capacity = _placeable(spec, ally_slots, squad_slots, radius)
     if capacity is None and spec.spawn_region is not None:
         x0, y0, x1, y1 = spec.spawn_region
         centre = ally_slots.mean(0)
         for corner in ((x0, y0), (x0, y1), (x1, y0), (x1, y1)):  # a box region: corners suffice
             moved = ally_slots - centre + np.asarray(corner, np.float32)
-            capacity = _placeable(spec, moved, squad_slots, ut.radius)
+            capacity = _placeable(spec, moved, squad_slots, radius)
             if capacity is not None:
                 capacity = f"spawn_region corner {corner}: {capacity}"
                 break
@@ -297,9 +317,7 @@ def make_scenario(
         lo, hi = parse_live_range(live_enemies, "SimConfig.live_enemies", ne)
     a_lo, a_hi = (na, na) if live_allies is None else parse_live_range(live_allies, "SimConfig.live_allies", na)
     if spec.split is None:
-        shares = np.asarray([s.share for s in spec.squads], np.float64)
-        counts = np.floor(shares / shares.sum() * ne).astype(np.int32)
-        counts[0] += ne - counts.sum()
+        counts = _shares_to_counts([s.share for s in spec.squads], ne)
         split = np.asarray([-1.0, -1.0], np.float32)
     else:
         if len(spec.squads) != 2:
@@ -308,7 +326,7 @@ def make_scenario(
         split = np.asarray(spec.split, np.float32)
     goals = np.asarray([s.goal if s.goal is not None else (np.nan, np.nan) for s in spec.squads], np.float32)
     objective = np.asarray(spec.objective if spec.objective else (0.0, 0.0, 0.0), np.float32)
-    units = unit_arrays((spec.unit,) * (na + ne))
+    units = unit_arrays(composition)
     params = SimParams(
         units=units,
         pairs=physics.pair_tables(units, na, ACQUIRE_RANGE),
@@ -338,7 +356,60 @@ def make_scenario(
         has_split=spec.split is not None,
         has_ally_range=a_lo < na,
     )
-    return Scenario(params=params, spawn=spawn, name=spec.name)
+    return Scenario(params=params, spawn=spawn, name=spec.name, composition=composition)
+
+
+def interleave(counts: list[int]) -> list[int]:
+    """The type index of each of sum(counts) slots, type t on counts[t] of them, spread evenly:
+    each slot takes the type furthest behind its even share so far (ties: the lower index)."""
+    n = sum(counts)
+    given = [0] * len(counts)
+    out = []
+    for i in range(n):
+        t = max(range(len(counts)), key=lambda j: (counts[j] * (i + 1) / n - given[j], -j))
+        given[t] += 1
+        out.append(t)
+    return out
+
+
+def _shares_to_counts(shares, n: int) -> np.ndarray:
+    """Integer counts summing to n in proportion to `shares` (floor, the remainder to the first)."""
+    shares = np.asarray(shares, np.float64)
+    counts = np.floor(shares / shares.sum() * n).astype(np.int32)
+    counts[0] += n - counts.sum()
+    return counts
+
+
+def _composition(spec: MapSpec, na: int, ne: int) -> tuple[str, ...]:
+    """Every unit's type name, allies first (the order of the spawn slots), validated."""
+    where = f"map {spec.name!r}"
+    unit_type(spec.unit)
+    if spec.ally_units:
+        names = [t for t, _ in spec.ally_units]
+        shares = [w for _, w in spec.ally_units]
+        for t in names:
+            unit_type(t)
+        if len(set(names)) != len(names) or any(not w > 0 for w in shares):
+            raise ValueError(f"{where}: ally_units must name each unit type once with a share > 0, "
+                             f"got {spec.ally_units}")
+        counts = _shares_to_counts(shares, na)
+        allies = [names[t] for t in interleave(counts.tolist())]
+    else:
+        allies = [spec.unit] * na
+    squad_types = [s.unit or spec.unit for s in spec.squads]
+    for t in squad_types:
+        unit_type(t)
+    if spec.split is not None:
+        # with a random split an enemy's squad changes per episode, but a unit's stats are fixed
+        # parameters of the scenario, so every squad must have the same type
+        if len(set(squad_types)) > 1:
+            raise ValueError(f"{where}: a map with a random split needs one unit type for all its squads, "
+                             f"got {squad_types}")
+        enemies = [squad_types[0]] * ne
+    else:
+        counts = _shares_to_counts([s.share for s in spec.squads], ne)
+        enemies = [t for t, c in zip(squad_types, counts) for _ in range(c)]
+    return tuple(allies + enemies)
 
 
 def _placeable(spec: MapSpec, ally_slots: np.ndarray, squad_slots: np.ndarray, radius: float) -> str | None:
