@@ -19,7 +19,7 @@ import os
 import sys
 
 from marl_cluster import cli, evaluation, runs
-from marl_cluster.config import STANCE_NAMES, EnvConfig
+from marl_cluster.config import DECOMPOSITIONS, STANCE_NAMES, EnvConfig
 from marl_cluster.sim.maps import MAPS
 from marl_cluster.sim.scripted import POLICIES, REFERENCE
 
@@ -52,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stance", default=EnvConfig.stance,
                     help=f"how group members follow, for --policy groups ({' | '.join(STANCE_NAMES)}; "
                          "default the environment's)")
+    ap.add_argument("--decomposition", default=None, choices=DECOMPOSITIONS,
+                    help="how the groups are made, for a group-level policy (default: the map's own for "
+                         "--policy groups, kmeans for the trivial ones)")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frame-skip", type=int, default=8)
@@ -73,11 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.policy in evaluation.GROUP_POLICY_NAMES:
         try:
             out = evaluation.evaluate_groups(args.map, args.episodes, args.k, args.stance, args.seed,
-                                             policy=args.policy)
+                                             policy=args.policy, decomposition=args.decomposition)
         except ValueError as e:
             ap.error(str(e))
         print(json.dumps(out) if args.json else
-              f"{args.map} {args.policy} k={out['k']} {args.stance}: win {out['win_rate']:.3f} "
+              f"{args.map} {args.policy} k={out['k']} {out['decomposition']} {args.stance}: win {out['win_rate']:.3f} "
               f"loss {out['loss_rate']:.3f} time-out {out['timeout_rate']:.3f} "
               f"allies alive {out['mean_allies_alive']:.1f} ({out['wall_s']:.1f}s)")
         return 0

@@ -249,14 +249,16 @@ def evaluate_scripted(map_name: str, policy: str, episodes: int, seed: int = 0, 
     return out
 
 
-def group_policy_env(map_name: str, k: int, stance: str):
-    """The `ClusterEnv` a group-level scripted policy plays through: `k` K-means groups whose
-    members follow with `stance`, one battle per env (the evaluation vmaps them)."""
+def group_policy_env(map_name: str, k: int, stance: str, decomposition: str = "kmeans"):
+    """The `ClusterEnv` a group-level scripted policy plays through: `k` groups by `decomposition`
+    (K-means by default) whose members follow with `stance`, one battle per env (the evaluation
+    vmaps them)."""
     from marl_cluster.config import EnvConfig, SimConfig
     from marl_cluster.env import ClusterEnv
 
     # the smallest images: a scripted policy does not look at the observation
-    return ClusterEnv(EnvConfig(sim=SimConfig(map=map_name, n_battles=1), k=k, stance=stance, resolution=8))
+    return ClusterEnv(EnvConfig(sim=SimConfig(map=map_name, n_battles=1), decomposition=decomposition, k=k,
+                                stance=stance, resolution=8))
 
 
 GROUP_POLICY_NAMES = ("groups", "stay", "k1_centroid", "all_centroid")
@@ -284,10 +286,13 @@ def resolve_group_policy(map_name: str, policy: str, k: int | None):
 
 
 def evaluate_groups(map_name: str, episodes: int, k: int | None, stance: str, seed: int = 0, chunk: int = 500,
-                    policy: str = "groups") -> dict:
+                    policy: str = "groups", decomposition: str | None = None) -> dict:
     """Play a group-level scripted policy (`resolve_group_policy`: the map's own, 'groups', or a
-    trivial one) through `ClusterEnv` (K-means groups, members following with `stance`); the
-    summary dict. A ValueError for an unknown policy, a map without its own, or a bad k or stance."""
+    trivial one) through `ClusterEnv` (groups by `decomposition`, default the map's own for
+    'groups' (`group_scripted.GROUP_DECOMPOSITIONS`, K-means unless it says otherwise) and K-means
+    for a trivial one; members following with `stance`); the summary dict. A ValueError for an
+    unknown policy, a map without its own, or a bad k, stance or decomposition."""
+    from marl_cluster.control.group_scripted import GROUP_DECOMPOSITIONS
     from marl_cluster.sim.maps import MAPS
 
     if map_name not in MAPS:
@@ -295,12 +300,14 @@ def evaluate_groups(map_name: str, episodes: int, k: int | None, stance: str, se
     k, fn = resolve_group_policy(map_name, policy, k)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    env = group_policy_env(map_name, k, stance)
+    if decomposition is None:
+        decomposition = GROUP_DECOMPOSITIONS.get(map_name, "kmeans") if policy == "groups" else "kmeans"
+    env = group_policy_env(map_name, k, stance, decomposition)
     n = min(chunk, episodes)
     play = make_env_play(env, group_actor(env, fn), n, devices=eval_devices(n))
     t0 = time.perf_counter()
     r = play_in_batches(lambda key: play(None, key), episodes, n, jax.random.PRNGKey(seed))
-    out = {"map": map_name, "policy": policy, "k": k, "stance": stance, "seed": seed,
+    out = {"map": map_name, "policy": policy, "k": k, "decomposition": decomposition, "stance": stance, "seed": seed,
            **summarize(r["outcome"], r["allies_alive"], r["return"])}
     out["wall_s"] = time.perf_counter() - t0
     return out

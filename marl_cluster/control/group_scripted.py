@@ -133,6 +133,8 @@ GROUP_POLICIES = {
     "hill": hill_groups,
     "defense": defense_groups,
 }
+# the decomposition a map's own group policy plays through where it is not position K-means
+GROUP_DECOMPOSITIONS: dict[str, str] = {}
 
 
 def stay_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:

@@ -284,7 +284,9 @@ def make_scenario(
     for s in spec.squads:
         Stance.parse(s.stance, f"map {spec.name!r}: squad stance")
     composition = _composition(spec, na, ne)
-    radius = max(unit_type(t).radius for t in set(composition))
+    # the largest radius of each side's types, and of each squad's (what its slots must fit)
+    radius = [max(unit_type(t).radius for t in composition[:na])] + [
+        unit_type(q.unit or spec.unit).radius for q in spec.squads]
     rects = np.asarray(spec.terrain, np.float32).reshape(-1, 4)
     for r in rects:
         if min(r[2] - r[0], r[3] - r[1]) < terrain.MIN_THICKNESS:
@@ -294,14 +296,22 @@ def make_scenario(
 
     ally_slots = spec.allies.slots(na)
     squad_slots = np.stack([s.formation.slots(ne) for s in spec.squads])
-    # with a random split every squad may receive all enemies, so check every squad's full layout
-    capacity = _placeable(spec, ally_slots, squad_slots, radius)
+    if spec.split is None:
+        # a squad only ever fills its own share of the slots: lay its formation out for that many
+        # (the rows after them are never used), and check only those
+        counts = _shares_to_counts([q.share for q in spec.squads], ne)
+        for i, (q, c) in enumerate(zip(spec.squads, counts)):
+            squad_slots[i, :c] = q.formation.slots(int(c))
+        placed = [sl[:c] for sl, c in zip(squad_slots, counts)]
+    else:  # every squad may receive all enemies, so check every squad's full layout
+        placed = list(squad_slots)
+    capacity = _placeable(spec, ally_slots, placed, radius)
     if capacity is None and spec.spawn_region is not None:
         x0, y0, x1, y1 = spec.spawn_region
         centre = ally_slots.mean(0)
         for corner in ((x0, y0), (x0, y1), (x1, y0), (x1, y1)):  # a box region: corners suffice
             moved = ally_slots - centre + np.asarray(corner, np.float32)
-            capacity = _placeable(spec, moved, squad_slots, radius)
+            capacity = _placeable(spec, moved, placed, radius)
             if capacity is not None:
                 capacity = f"spawn_region corner {corner}: {capacity}"
                 break
@@ -412,15 +422,16 @@ def _composition(spec: MapSpec, na: int, ne: int) -> tuple[str, ...]:
     return tuple(allies + enemies)
 
 
-def _placeable(spec: MapSpec, ally_slots: np.ndarray, squad_slots: np.ndarray, radius: float) -> str | None:
-    """None if every slot fits on the map, off terrain and without overlap; else the reason."""
+def _placeable(spec: MapSpec, ally_slots: np.ndarray, squad_slots: list, radius: list) -> str | None:
+    """None if every slot fits on the map, off terrain and without overlap; else the reason.
+    `radius`: the allies' largest unit radius, then each squad's."""
     w, h = spec.size
-    margin = radius + spec.army_jitter + spec.unit_jitter
     rects = np.asarray(spec.terrain, np.float32).reshape(-1, 4)
     groups = [("allies", ally_slots, spec.n_allies)] + [
         (f"enemy squad {i}", s, spec.n_enemies) for i, s in enumerate(squad_slots)
     ]
-    for what, slots, default in groups:
+    for (what, slots, default), rad in zip(groups, radius):
+        margin = rad + spec.army_jitter + spec.unit_jitter
         off_map = (slots[:, 0] < margin) | (slots[:, 0] > w - margin) | (slots[:, 1] < margin) | (
             slots[:, 1] > h - margin
         )
@@ -435,7 +446,7 @@ def _placeable(spec: MapSpec, ally_slots: np.ndarray, squad_slots: np.ndarray, r
             why.append(f"{int(off_map.sum())} would leave the map")
         if on_terrain.any():
             why.append(f"{int(on_terrain.sum())} would touch terrain")
-        if gap < 2 * (radius + spec.unit_jitter):
+        if gap < 2 * (rad + spec.unit_jitter):
             why.append(f"they would overlap (closest slots {gap:.2f} apart)")
         if why:
             return (

@@ -1,0 +1,174 @@
+"""Mixed armies as data (issue 17, items 2 and 3): unit types per squad and per allied slot in
+`MapSpec`, their validation, the type channels of the observation and the features that
+`kmeans_features` clusters on. Every map here is a small `MapSpec` made in the test, so nothing
+compiles larger than a 10-unit battle."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from marl_cluster.config import EnvConfig, SimConfig, Stance
+from marl_cluster.control import decompose, observe
+from marl_cluster.env import ClusterEnv
+from marl_cluster.sim import maps
+from marl_cluster.sim.formations import Block
+from marl_cluster.sim.maps import MapSpec, Squad, interleave
+from marl_cluster.sim.units import unit_type
+
+TINY = MapSpec(
+    name="tiny_mixed",
+    size=(32.0, 32.0),
+    allies=Block(center=(9.0, 16.0), cols=2),
+    ally_units=(("stalker", 0.5), ("zealot", 0.5)),
+    squads=(
+        Squad(Block(center=(22.0, 12.0), cols=2), Stance.HOLD, share=0.5, unit="marauder"),
+        Squad(Block(center=(22.0, 20.0), cols=2), Stance.HOLD, share=0.5, unit="marine"),
+    ),
+    n_allies=6,
+    n_enemies=4,
+    time_limit_s=20.0,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_env():
+    maps.MAPS[TINY.name] = TINY
+    try:
+        yield ClusterEnv(EnvConfig(sim=SimConfig(map=TINY.name, n_battles=1), decomposition="kmeans_features",
+                                   k=2, resolution=8))
+    finally:
+        maps.MAPS.pop(TINY.name, None)
+
+
+def test_interleave_spreads_each_type_evenly():
+    assert interleave([3, 3]) == [0, 1, 0, 1, 0, 1]
+    assert interleave([4, 2]) == [0, 1, 0, 0, 1, 0]
+    assert interleave([1]) == [0]
+    for counts in ([27, 18], [5, 3, 2], [1, 44], [10, 0, 3]):
+        out = interleave(counts)
+        assert [out.count(t) for t in range(len(counts))] == counts
+        # every prefix holds each type within one unit of its even share
+        for i in range(1, len(out) + 1):
+            for t, c in enumerate(counts):
+                assert abs(out[:i].count(t) - c * i / len(out)) < 1.0 + 1e-9
+
+
+def test_composition_follows_the_spec():
+    sc = maps.make_scenario(TINY)
+    assert sc.composition == ("stalker", "zealot") * 3 + ("marauder",) * 2 + ("marine",) * 2
+    assert sc.unit_types == ("stalker", "zealot", "marauder", "marine")
+    np.testing.assert_array_equal(sc.type_index(), [0, 1, 0, 1, 0, 1, 2, 2, 3, 3])
+    u = sc.params.units
+    want = [unit_type(t) for t in sc.composition]
+    np.testing.assert_allclose(np.asarray(u.max_health), [t.health for t in want])
+    np.testing.assert_allclose(np.asarray(u.range), [t.range for t in want])
+    # the pair tables carry the Marauder's bonus against the armored Stalker only
+    dmg_e = np.asarray(sc.params.pairs.dmg_e)  # [A, E] enemy on ally
+    assert dmg_e[0, 0] == 20.0 and dmg_e[1, 0] == 10.0 and dmg_e[0, 2] == 6.0
+    # a Stalker-only map is what it always was
+    hill = maps.make_scenario("hill")
+    assert hill.unit_types == ("stalker",) and len(hill.composition) == 93
+
+
+def test_each_squad_is_laid_out_for_its_own_count():
+    sc = maps.make_scenario(TINY)
+    slots = np.asarray(sc.spawn.squad_slots)
+    np.testing.assert_allclose(slots[0, :2], Block(center=(22.0, 12.0), cols=2).slots(2))
+    np.testing.assert_allclose(slots[1, :2], Block(center=(22.0, 20.0), cols=2).slots(2))
+    state = maps.reset(jax.random.PRNGKey(0), sc)
+    enemy = np.asarray(state.pos[6:])
+    assert (enemy[:2, 1] < 14).all() and (enemy[2:, 1] > 18).all()  # marauders low, marines high
+
+
+def test_bad_mixes_are_refused_by_name():
+    with pytest.raises(ValueError, match="unit type 'dragoon' is unknown"):
+        maps.make_scenario(TINY.__class__(**{**TINY.__dict__, "ally_units": (("dragoon", 1.0),)}))
+    with pytest.raises(ValueError, match="ally_units must name each unit type once with a share > 0"):
+        maps.make_scenario(TINY.__class__(**{**TINY.__dict__, "ally_units": (("zealot", 0.5), ("zealot", 0.5))}))
+    with pytest.raises(ValueError, match="share > 0"):
+        maps.make_scenario(TINY.__class__(**{**TINY.__dict__, "ally_units": (("zealot", 0.0), ("stalker", 1.0))}))
+    split = TINY.__class__(**{**TINY.__dict__, "split": (0.2, 0.8)})
+    with pytest.raises(ValueError, match="random split needs one unit type for all its squads"):
+        maps.make_scenario(split)
+
+
+def test_type_channels_split_the_untyped_images(tiny_env):
+    """Each side's type channels sum to the one-channel image of the same battle, the group images
+    likewise, and the unit vector gains the type one-hot."""
+    env = tiny_env
+    params = env.default_params()
+    obs, state = env.reset(jax.random.PRNGKey(1), params)
+    assert obs.local.shape == (2, 8, 8, 2) and obs.world.shape == (8, 8, 4)
+    assert env.n_local_channels == 2 and env.n_world_channels == 4 and env.n_unit_features == 8
+    b, g = state.battle, state.groups
+    u = params.scenario.params.units
+    frac = observe.health_fraction(b.health, b.shield, u.max_health, u.max_shield)
+    plain = observe.observe(b.pos, frac, g, 6, params.scenario.params.size, 8)
+    np.testing.assert_allclose(np.asarray(obs.world[..., :2].sum(-1)), np.asarray(plain.world[..., 0]), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(obs.world[..., 2:].sum(-1)), np.asarray(plain.world[..., 1]), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(obs.local.sum(-1)), np.asarray(plain.local[..., 0]), atol=1e-6)
+    # the Stalkers' channel holds the three Stalkers' health mass, the Zealots' the three Zealots'
+    assert float(obs.world[..., 0].sum()) == pytest.approx(3.0, abs=1e-5)
+    assert float(obs.world[..., 1].sum()) == pytest.approx(3.0, abs=1e-5)
+    np.testing.assert_array_equal(np.asarray(obs.units[:, 4:]), np.eye(4)[[0, 1, 0, 1, 0, 1, 2, 2, 3, 3]])
+
+
+def test_kmeans_features_groups_by_type(tiny_env):
+    """With the type weight far above the block's extent, k = 2 puts the Stalkers in one group and
+    the Zealots in the other, at reset and after the next decision (warm start)."""
+    env = tiny_env
+    params = env.default_params()
+    obs, state = env.reset(jax.random.PRNGKey(2), params)
+    labels = np.asarray(state.groups.labels)
+    assert len(set(labels[0::2])) == 1 and len(set(labels[1::2])) == 1 and labels[0] != labels[1]
+    feats = np.asarray(env.cluster_features(state.battle))
+    assert feats.shape == (6, 3)  # two type columns, one health column
+    np.testing.assert_allclose(feats[:, :2], np.eye(2)[[0, 1] * 3] * 10.0)
+    np.testing.assert_allclose(feats[:, 2], 2.0)  # full health
+    _, new, *_ = env.step_env(jax.random.PRNGKey(3), state, jnp.zeros((2, 2)), params)
+    np.testing.assert_array_equal(np.asarray(new.groups.labels), labels)  # the same troops
+    # the groups' centres are their members' mean positions
+    pos = np.asarray(new.battle.pos[:6])
+    for j in range(2):
+        np.testing.assert_allclose(np.asarray(new.groups.centers[j]), pos[labels == j].mean(0), atol=1e-4)
+
+
+def test_kmeans_features_without_features_is_position_kmeans():
+    """F = 0 features: the same groups as `kmeans` from the same cold start."""
+    rng = np.random.default_rng(0)
+    pos = jnp.asarray(rng.uniform(0, 30, (20, 2)).astype(np.float32))
+    alive = jnp.asarray(rng.random(20) > 0.2)
+    key = jax.random.PRNGKey(4)
+    a = decompose.kmeans(key, pos, alive, 3, 10, None)
+    b = decompose.kmeans_features(key, pos, alive, jnp.zeros((20, 0)), 3, 10, None)
+    np.testing.assert_array_equal(np.asarray(a.labels), np.asarray(b.labels))
+    np.testing.assert_allclose(np.asarray(a.centers), np.asarray(b.centers))
+
+
+def test_kmeans_features_config_is_validated():
+    with pytest.raises(ValueError, match="kmeans_type_weight must be"):
+        EnvConfig(decomposition="kmeans_features", kmeans_type_weight=-1.0)
+    with pytest.raises(ValueError, match="kmeans_health_weight must be"):
+        EnvConfig(kmeans_health_weight=float("nan"))
+    with pytest.raises(ValueError, match="kmeans_features"):
+        EnvConfig(decomposition="kmeans-features")
+
+
+def test_a_mixed_map_trains_with_feature_kmeans(tiny_env):
+    """Two smoke-sized updates on the tiny mixed map: the network takes the type channels, the
+    update runs and its parameters stay finite."""
+    from marl_cluster.agents import train
+    from marl_cluster.env import default_train_config
+
+    cfg = default_train_config(TINY.name, "smoke", n_battles=8, k=2, decomposition="kmeans_features")
+    cfg = dataclasses.replace(cfg, n_steps=4, total_steps=8 * 4 * 2, updates_per_chunk=2, n_minibatches=2)
+    compiled = train.compile_trainer(train.make_train(cfg), jax.local_devices()[:1])
+    ts, m = compiled.chunk(compiled.init())
+    assert int(ts.update[0]) == 2 and bool(m.params_finite.all())
+    kernels = [x for x in jax.tree_util.tree_leaves(ts.params) if x.ndim == 5]  # [seeds, p, p, C_in, C_out]
+    assert kernels and kernels[0].shape[3] == 2 + 4  # Ta local + (Ta + Te) world channels
