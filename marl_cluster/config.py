@@ -344,6 +344,7 @@ HEAD_NAMES = ("tanh", "linear", "discrete", "binned_normal")  # TrainConfig.head
 CATEGORICAL_HEADS = ("discrete", "binned_normal")  # heads whose actions are bins (a closed-form mean)
 LR_SCHEDULES = ("anneal_total", "constant", "anneal_fixed")  # TrainConfig.lr_schedule
 DETERMINISTIC_ACTIONS = ("mode", "mean")  # TrainConfig.deterministic_action
+CRITIC_UNITS = ("flat", "pooled")  # TrainConfig.critic_units
 
 
 @dataclasses.dataclass(frozen=True)
@@ -409,6 +410,13 @@ class TrainConfig:
     # value is an error. False: env.shaping_gamma as given (None: today's undiscounted term).
     discount_shaping: bool = False
     buffer: str = "images"  # what the rollout keeps: "images" (float16) or "units" (re-rasterised)
+    # How the centralised critic reads every unit's state (issue 18). "flat" (today's): the [U, F]
+    # unit vector flattened into its first layer, so the parameters fix the army's size and a
+    # checkpoint only loads at the size it was trained at. "pooled": a shared per-unit layer,
+    # then the masked means over living allies and over living enemies and both sides' living
+    # counts / 50, so no parameter depends on U and one policy plays any army size (with the
+    # independent agent the groups are the allies, and the Bi-LSTM reads any number of them).
+    critic_units: str = "flat"
     updates_per_chunk: int = 10  # updates fused into one jitted call between host logs
     seed: int = 0
     n_seeds: int = 1
@@ -422,6 +430,7 @@ class TrainConfig:
         check_choice(c, "head", self.head, HEAD_NAMES)
         check_choice(c, "lr_schedule", self.lr_schedule, LR_SCHEDULES)
         check_choice(c, "deterministic_action", self.deterministic_action, DETERMINISTIC_ACTIONS)
+        check_choice(c, "critic_units", self.critic_units, CRITIC_UNITS)
         if self.deterministic_action == "mean" and self.head not in CATEGORICAL_HEADS:
             raise ValueError(
                 f"{c}.deterministic_action='mean' needs a categorical head {CATEGORICAL_HEADS} (the "

@@ -303,8 +303,12 @@ def load_run(run_dir: str, which: str = "latest", deterministic_action: str | No
     or `best` checkpoint, on this process's first device whatever layout it was saved from.
     `deterministic_action` ("mode" or "mean") replaces the run's own (`TrainConfig`), which changes
     what its deterministic policy plays and nothing it learned. `overrides` ('FIELD=VALUE') change
-    the config it is played under, e.g. `env.sim.live_enemies=40`; one that changes the network's
-    shapes fails at the restore, naming the arrays.
+    the config it is played under, e.g. `env.sim.live_enemies=40` or, for a run whose network does
+    not depend on the army's size (`critic_units=pooled`), `env.sim.n_enemies=52`: the checkpoint
+    is restored under the run's own config and its network played under the changed one, so the
+    returned state's rollout arrays keep the run's sizes and only its parameters are meant for the
+    returned trainer. An override that changes the parameters' shapes is a ValueError naming the
+    first array that differs.
     ValueError for a directory that holds no readable run; FileNotFoundError / RuntimeError for a
     missing or unreadable checkpoint."""
     import jax
@@ -314,11 +318,18 @@ def load_run(run_dir: str, which: str = "latest", deterministic_action: str | No
 
     if which not in ("latest", "best"):
         raise ValueError(f"checkpoint must be 'latest' or 'best', got {which!r}")
-    cfg = apply_overrides(load_config(run_dir), overrides)
+    saved = load_config(run_dir)
+    cfg = apply_overrides(saved, overrides)
     if deterministic_action is not None:
+        saved = dataclasses.replace(saved, deterministic_action=deterministic_action)
         cfg = dataclasses.replace(cfg, deterministic_action=deterministic_action)
-    trainer = _trainer(cfg, make_train)
-    like = jax.eval_shape(jax.vmap(trainer.init), jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds))
+    trainer = _trainer(saved, make_train)
+    keys = jax.random.split(jax.random.PRNGKey(0), cfg.n_seeds)
+    like = jax.eval_shape(jax.vmap(trainer.init), keys)
+    if cfg != saved:
+        played = _trainer(cfg, make_train)
+        _check_same_network(jax.eval_shape(jax.vmap(played.init), keys), like, saved, overrides)
+        trainer = played
     one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     like = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=one), like)
     ckpt = RunCheckpoints(run_dir)
@@ -327,3 +338,20 @@ def load_run(run_dir: str, which: str = "latest", deterministic_action: str | No
     finally:
         ckpt.close()
     return cfg, trainer, state, step
+
+
+def _check_same_network(played, saved_like, saved, overrides) -> None:
+    """ValueError unless the network under the changed config has the saved one's parameter shapes."""
+    import jax
+
+    want = jax.tree_util.tree_flatten_with_path({"params": saved_like.params, "batch_stats": saved_like.batch_stats})[0]
+    got = dict(jax.tree_util.tree_flatten_with_path({"params": played.params, "batch_stats": played.batch_stats})[0])
+    for path, a in want:
+        b = got.get(path)
+        if b is None or b.shape != a.shape:
+            name = jax.tree_util.keystr(path)
+            hint = (" (the run's critic flattens every unit, so its army size is fixed: train with "
+                    "--set critic_units=pooled to play other sizes)" if saved.critic_units == "flat" else "")
+            raise ValueError(f"--set {' '.join(overrides)} changes the network: {name} is "
+                             f"{tuple(a.shape)} in the run and {None if b is None else tuple(b.shape)} "
+                             f"under the change{hint}")

@@ -323,6 +323,22 @@ def test_a_saved_run_plays_smaller_armies(full_run, capsys):
         assert len(err.splitlines()) == 1 and message in err, err
 
 
+def test_a_pooled_critic_plays_other_army_sizes(full_run, tmp_path, capsys):
+    """critic_units=pooled (issue 18): no parameter depends on the army's size, so a run trained
+    against hill's 45 v 48 plays 40 v 44 in arrays of that size; the flat critic's run refuses the
+    same change in one line, naming the array and the option."""
+    out = str(tmp_path / "pooled")
+    assert run.main(TINY + ["--out", out, "--no-gif", "--set", "critic_units=pooled"]) == 0
+    assert evaluate.main([out, "--episodes", "6", "--set", "env.sim.n_enemies=44",
+                          "--set", "env.sim.n_allies=40"]) == 0
+    res = last_json(capsys)
+    assert res["episodes"] == 6 and res["mean_allies_alive"] <= 40
+    assert res["overrides"] == ["env.sim.n_enemies=44", "env.sim.n_allies=40"]
+    assert evaluate.main([full_run, "--episodes", "6", "--set", "env.sim.n_enemies=44"]) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "changes the network" in err and "critic_units=pooled" in err, err
+
+
 def test_every_seed_is_evaluated(tmp_path, capsys):
     """A multi-seed run evaluates every seed; `experiments.evaluate --all-seeds` and `--run-seed`
     reproduce those figures from the checkpoint (same battles, same policy)."""

@@ -127,6 +127,8 @@ class ActorCritic(nn.Module):
     action_dim: int = 2  # the environment's action size per group
     head: str = "tanh"  # TrainConfig.head: "tanh", "linear", "discrete" or "binned_normal"
     action_bins: int = 5  # TrainConfig.action_bins: values per action component (categorical heads)
+    critic_units: str = "flat"  # TrainConfig.critic_units: "flat" or "pooled"
+    n_allies: int | None = None  # the first n_allies rows of obs.units are allies ("pooled" needs it)
 
     @nn.compact
     def __call__(self, obs: Observation, train: bool = False):
@@ -188,13 +190,33 @@ class ActorCritic(nn.Module):
         # centralised critic: masked mean of the groups' Bi-LSTM outputs + every unit's state
         n = jnp.maximum(mask.sum(), 1)
         pooled = jnp.where(mask[:, None], h, 0.0).sum(0) / n
-        v = jnp.concatenate([pooled, obs.units.reshape(-1)])
+        if self.critic_units == "pooled":
+            v = jnp.concatenate([pooled, pool_units(obs.units, self.n_allies, c.critic[0])])
+        else:
+            v = jnp.concatenate([pooled, obs.units.reshape(-1)])
         if obs.time_left is not None:
             v = jnp.concatenate([v, jnp.reshape(obs.time_left, (1,)).astype(v.dtype)])
         for width in c.critic:
             v = nn.relu(nn.Dense(width)(v))
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(v)[0]
         return logits, value
+
+
+def pool_units(units: jnp.ndarray, n_allies: int | None, width: int) -> jnp.ndarray:
+    """[U, F] unit states -> [2 width + 2]: one Dense + relu shared by every unit (one set of
+    weights per side), the masked mean of it over the living allies and over the living enemies,
+    then each side's living count / 50. Column 3 of a unit's state is its alive flag. Nothing here
+    depends on U, so the critic reads any army size."""
+    if n_allies is None:
+        raise ValueError("ActorCritic(critic_units='pooled') needs n_allies (the allies' rows of obs.units)")
+    out = []
+    for side, rows in (("allies", units[:n_allies]), ("enemies", units[n_allies:])):
+        alive = rows[:, 3] > 0
+        e = nn.relu(nn.Dense(width, name=f"units_{side}")(rows))
+        n = alive.sum()
+        out.append(jnp.where(alive[:, None], e, 0.0).sum(0) / jnp.maximum(n, 1))
+        out.append(jnp.reshape(n / 50.0, (1,)).astype(e.dtype))
+    return jnp.concatenate(out)
 
 
 def action_distribution(action_dim: int = 2, head: str = "tanh", action_bins: int = 5):
