@@ -195,6 +195,10 @@ class SimConfig:
     starts alive, as "N" or "LO-HI" (a uniform draw per episode, inclusive); the rest of the
     fixed-size arrays spawn dead, so a policy built for the full armies plays smaller ones (issue
     18). None: every ally, and the map's own enemy total (defense draws 38-58).
+
+    `map_scale` s: the map with every length times s and its armies times s^2 (`sim.maps.scaled`),
+    e.g. s = sqrt(2) for hill at 90 v 96, s = 2 for 180 v 192; `n_allies` / `n_enemies` None then
+    take the scaled map's counts.
     """
 
     map: str = "hill"
@@ -206,9 +210,11 @@ class SimConfig:
     enemy_targeting: str = Targeting.CLOSEST.label
     live_allies: str | None = None  # "N" or "LO-HI"
     live_enemies: str | None = None
+    map_scale: float = 1.0
 
     def __post_init__(self):
         c = "SimConfig"
+        check_float(c, "map_scale", self.map_scale, 0.0, lo_open=True)
         for f in ("live_allies", "live_enemies"):
             if getattr(self, f) is not None:
                 parse_live_range(getattr(self, f), f"{c}.{f}")

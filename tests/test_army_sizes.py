@@ -61,3 +61,28 @@ def test_the_config_and_the_map_check_the_sizes():
         SimConfig(live_enemies="a-b")
     with pytest.raises(ValueError, match="<= 48"):
         maps.scenario_for(SimConfig(map="hill", live_enemies="49"))
+
+
+def test_maps_scale_with_the_army():
+    """SimConfig.map_scale s: lengths times s, armies times s^2 (issue 18's scaling study), so
+    hill at s = sqrt(2) is 90 v 96 and at s = 2 is 180 v 192, flat 15 v 15 at sqrt(1/3); a scale
+    whose map cannot place its armies is refused by make_scenario's own rule."""
+    import math
+
+    hill = maps.scenario_for(SimConfig(map="hill", map_scale=math.sqrt(2)))
+    assert (hill.n_allies, hill.n_enemies) == (90, 96) and hill.name == "hill_x1.41421"
+    np.testing.assert_allclose(np.asarray(hill.params.terrain), np.asarray(maps.make_scenario("hill").params.terrain)
+                               * math.sqrt(2), rtol=1e-6)
+    assert hill.params.time_limit == round(90 * math.sqrt(2) / 0.0625)
+    big = maps.scenario_for(SimConfig(map="hill", map_scale=2.0))
+    assert (big.n_allies, big.n_enemies) == (180, 192)
+    state = maps.reset(jax.random.PRNGKey(0), big)
+    pos = np.asarray(state.pos)
+    assert (pos > 0).all() and (pos[:, 0] < 128).all() and (pos[:, 1] < 96).all()
+    small = maps.scenario_for(SimConfig(map="flat", map_scale=math.sqrt(1 / 3)))
+    assert (small.n_allies, small.n_enemies) == (15, 15)
+    with pytest.raises(ValueError, match="hill_x0.57735' cannot place 16 units for enemy squad 0"):
+        maps.scenario_for(SimConfig(map="hill", map_scale=math.sqrt(1 / 3)))
+    with pytest.raises(ValueError, match="SimConfig.map_scale must be"):
+        SimConfig(map_scale=0.0)
+    assert maps.scaled(maps.HILL, 1.0) is maps.HILL

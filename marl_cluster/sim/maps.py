@@ -188,6 +188,48 @@ SKIRMISH = MapSpec(
 MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, SKIRMISH)}
 
 
+def scaled(spec: MapSpec, s: float) -> MapSpec:
+    """`spec` with every length times `s` (map size, terrain, formations' centres and radii, goals,
+    objective, gates, spawn region) and its armies times s^2 (allies, enemies, the enemy range), so
+    an army of s^2 times the units meets the same map at the same density (issue 18's scaling
+    study: s = sqrt(N / 45) for N allies). Formations keep their unit spacing and grow in ranks:
+    a block's depth and an arc's rows are times s, rounded. The time limit is times s, as the
+    distances are. Jitters and unit sizes stay. `make_scenario` checks the result as any map."""
+    if not (isinstance(s, (int, float)) and s > 0 and s == s and s != float("inf")):
+        raise ValueError(f"map scale must be a number > 0, got {s!r}")
+    if s == 1:
+        return spec
+
+    def pt(p):
+        return None if p is None else tuple(float(v) * s for v in p)
+
+    def form(f):
+        if isinstance(f, Block):
+            return dataclasses.replace(f, center=pt(f.center), cols=max(1, round(f.cols * s)))
+        return dataclasses.replace(f, center=pt(f.center), radius=f.radius * s, rows=max(1, round(f.rows * s)))
+
+    def count(n):
+        return max(1, round(n * s * s))
+
+    gates = tuple(pt(g) for g in spec.gates)
+    objective = None if spec.objective is None else (*pt(spec.objective[:2]), spec.objective[2] * s)
+    return dataclasses.replace(
+        spec,
+        name=f"{spec.name}_x{s:g}",
+        size=pt(spec.size),
+        allies=form(spec.allies),
+        squads=tuple(dataclasses.replace(q, formation=form(q.formation), goal=pt(q.goal)) for q in spec.squads),
+        n_allies=count(spec.n_allies),
+        n_enemies=count(spec.n_enemies),
+        enemy_range=None if spec.enemy_range is None else tuple(count(v) for v in spec.enemy_range),
+        terrain=tuple(pt(r) for r in spec.terrain),
+        time_limit_s=spec.time_limit_s * s,
+        objective=objective,
+        spawn_region=pt(spec.spawn_region),
+        gates=gates,
+    )
+
+
 def get_map(name: str) -> MapSpec:
     """The registered map called `name`, or a ValueError listing the known maps."""
     if name not in MAPS:
@@ -252,7 +294,8 @@ def scenario_for(sim: SimConfig) -> Scenario:
     armies. Raises ValueError naming the field, the value and what is allowed."""
     if sim.map not in MAPS:
         raise ValueError(f"SimConfig.map must be one of {sorted(MAPS)}, got {sim.map!r}")
-    return make_scenario(sim.map, sim.n_allies, sim.n_enemies,
+    spec = scaled(MAPS[sim.map], sim.map_scale)
+    return make_scenario(spec, sim.n_allies, sim.n_enemies,
                          ally_targeting=sim.ally_targeting, enemy_targeting=sim.enemy_targeting,
                          live_allies=sim.live_allies, live_enemies=sim.live_enemies)
 
