@@ -4,6 +4,8 @@
     python -m benchmarks.env_throughput --maps flat --batches 1024 --devices 1 2 --json
     python -m benchmarks.env_throughput --maps hill --jaxmarl   # the JaxMARL adapter's step against ours
     python -m benchmarks.env_throughput --vs-smax --batches 256 1024   # JaxMARL's SMAX beside ours, same run
+    python -m benchmarks.env_throughput --maps flat_x0.57735 flat flat_x1.41421 flat_x2 --batches 64
+                                                        # scaled maps (MAP_xS): 15, 45, 90, 180 v as many
 
 A world step is one battle advanced one tick. Each configuration runs in a fresh subprocess, so
 its compile time and peak RSS are its own. On a CPU each core is exposed as an XLA device and the
@@ -47,8 +49,10 @@ def measure(map_name: str, batch: int, devices: int, chunk: int, ticks: int, fra
     from marl_cluster.sim import maps, rollout, scripted
 
     scenario = None
-    # 45 v 45 where the map can place it, else 45 against the map's enemies, else its own armies
-    for armies in ((45, 45), (45, None), (None, None)):
+    # 45 v 45 where the map can place it, else 45 against the map's enemies, else its own armies;
+    # a scaled map (MAP_xS, issue 18's scaling study) always plays its own
+    scaled = map_name not in maps.MAPS
+    for armies in ((None, None),) if scaled else ((45, 45), (45, None), (None, None)):
         try:
             scenario = maps.make_scenario(map_name, *armies)
             break
@@ -56,7 +60,7 @@ def measure(map_name: str, batch: int, devices: int, chunk: int, ticks: int, fra
             continue
     devs = parallel.resolve_devices(devices)
     parallel.check_divisible("batch", batch, len(devs))
-    controller = scripted.get_controller("blob", map_name)
+    controller = scripted.blob if scaled else scripted.get_controller("blob", map_name)
     n_dec = max(1, ticks // frame_skip)
 
     def run(state):
@@ -358,11 +362,13 @@ def main(argv: list[str] | None = None) -> int:
             row = measure(m, b, d, args.chunk, args.ticks, args.frame_skip, args.repeats)
         print(json.dumps(row))
         return 0
-    from marl_cluster.sim.maps import MAPS
+    from marl_cluster.sim.maps import get_map
 
     for m in args.maps:
-        if m not in MAPS:
-            ap.error(f"map {m!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
+        try:
+            get_map(m)
+        except ValueError as e:
+            ap.error(str(e))
     for b in args.batches:
         if b < 1:
             ap.error(f"--batches must be positive, got {b}")

@@ -40,7 +40,7 @@ def check_config(config: EnvConfig) -> Scenario:
     c = "EnvConfig"
     if config.decomposition != "independent":
         check_int(c, "k", config.k, 1, scenario.n_allies)
-    if config.spawn_spread > 0 and maps.MAPS[config.sim.map].spawn_region is None:
+    if config.spawn_spread > 0 and maps.get_map(config.sim.map).spawn_region is None:
         with_region = sorted(m for m, spec in maps.MAPS.items() if spec.spawn_region is not None)
         raise ValueError(
             f"{c}.spawn_spread={config.spawn_spread} needs a map with a spawn_region; "
@@ -62,9 +62,12 @@ def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwa
     (its spawn curriculum, `MapSpec.train_spawn_spread`; its head, `TRAIN_HEADS`). Keyword arguments
     set `SimConfig` or `EnvConfig` fields; `n_battles` defaults to `config.TRAIN_BATTLES`. Validated
     like `ClusterEnv`."""
-    if map_name not in maps.MAPS:
-        raise ValueError(f"SimConfig.map must be one of {sorted(maps.MAPS)}, got {map_name!r}")
-    env_kwargs.setdefault("spawn_spread", maps.MAPS[map_name].train_spawn_spread)
+    try:
+        spec = maps.get_map(map_name)
+    except ValueError:
+        raise ValueError(f"SimConfig.map must be one of {sorted(maps.MAPS)} (or MAP_xS, the map scaled by S), "
+                         f"got {map_name!r}") from None
+    env_kwargs.setdefault("spawn_spread", spec.train_spawn_spread)
     sim_kwargs = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in SimConfig.__dataclass_fields__}
     sim_kwargs.setdefault("n_battles", TRAIN_BATTLES)
     cfg = TrainConfig(env=EnvConfig(sim=SimConfig(map=map_name, **sim_kwargs), **env_kwargs), preset=preset,

@@ -292,12 +292,16 @@ def test_map_dependent_checks_run_where_the_scenario_is_built():
     from marl_cluster.env import ClusterEnv, check_config, default_train_config
 
     cfg = EnvConfig(sim=SimConfig(map="moon"))  # a config alone cannot know the maps
-    known = r"SimConfig.map must be one of \['defense', 'flat', 'hill', 'skirmish'\], got 'moon'"
+    known = (r"SimConfig.map must be one of \['defense', 'flat', 'hill', 'skirmish'\] \(or MAP_xS, the map "
+             r"scaled by S\), got 'moon'")
     for build in (check_config, ClusterEnv):
         with pytest.raises(ValueError, match=known):
             build(cfg)
     with pytest.raises(ValueError, match="SimConfig.map must be one of"):
         default_train_config("moon")
+    with pytest.raises(ValueError, match="SimConfig.map must be one of"):
+        default_train_config("hill_xbig")
+    assert default_train_config("flat_x2", "smoke").env.sim.map == "flat_x2"  # flat scaled by 2: 180 v 180
     with pytest.raises(ValueError, match=r"EnvConfig.k must be an integer in \[1, 6\], got 7"):
         default_train_config("skirmish", "smoke", k=7)
     with pytest.raises(ValueError, match="cannot place 400 units"):

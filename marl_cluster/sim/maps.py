@@ -231,9 +231,18 @@ def scaled(spec: MapSpec, s: float) -> MapSpec:
 
 
 def get_map(name: str) -> MapSpec:
-    """The registered map called `name`, or a ValueError listing the known maps."""
+    """The registered map called `name`, or a ValueError listing the known maps. A name
+    `MAP_xS` (what `scaled` calls its maps, e.g. `flat_x2`) is that map scaled by S."""
+    if name not in MAPS and "_x" in name:
+        base, _, factor = name.rpartition("_x")
+        try:
+            s = float(factor)
+        except ValueError:
+            s = None
+        if base in MAPS and s is not None:
+            return scaled(MAPS[base], s)
     if name not in MAPS:
-        raise ValueError(f"map {name!r} is unknown; known maps: {sorted(MAPS)}")
+        raise ValueError(f"map {name!r} is unknown; known maps: {sorted(MAPS)} (or MAP_xS, the map scaled by S)")
     return MAPS[name]
 
 
@@ -292,9 +301,12 @@ class Scenario:
 def scenario_for(sim: SimConfig) -> Scenario:
     """The validated `Scenario` of a `SimConfig`: its map must be known and able to place the
     armies. Raises ValueError naming the field, the value and what is allowed."""
-    if sim.map not in MAPS:
-        raise ValueError(f"SimConfig.map must be one of {sorted(MAPS)}, got {sim.map!r}")
-    spec = scaled(MAPS[sim.map], sim.map_scale)
+    try:
+        spec = get_map(sim.map)
+    except ValueError:
+        raise ValueError(f"SimConfig.map must be one of {sorted(MAPS)} (or MAP_xS, the map scaled by S), "
+                         f"got {sim.map!r}") from None
+    spec = scaled(spec, sim.map_scale)
     return make_scenario(spec, sim.n_allies, sim.n_enemies,
                          ally_targeting=sim.ally_targeting, enemy_targeting=sim.enemy_targeting,
                          live_allies=sim.live_allies, live_enemies=sim.live_enemies)
