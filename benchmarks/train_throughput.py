@@ -9,7 +9,10 @@ A decision is one battle advancing one decision step (frame_skip ticks). One upd
 of n_steps decisions in every battle (cluster -> observe -> network -> execute -> ticks) and the
 PPO epochs over it, so decisions per second = battles x n_steps / seconds per update. Each
 configuration runs in a fresh subprocess, so its compile time and peak RSS are its own. `k` 45
-means the independent decomposition (every allied unit its own group).
+means the independent decomposition (every allied unit its own group), and so does `k` 0 on any
+map, e.g. a scaled one (`--map flat_x2`: flat scaled by 2, 180 v 180; issue 18). Every row says
+what the rollout buffer keeps per decision (`buffer_bytes_per_decision`: the trajectory's bytes
+over battles x n_steps, from its shapes).
 
 `--interleave` compiles every configuration in one process instead and times their updates in
 turn, round after round (the order reversed every other round), so load from other work on a
@@ -43,16 +46,33 @@ def build(map_name: str, preset: str, k: int, battles: int, devices: int, buffer
     from marl_cluster.agents.train import compile_trainer, make_train
     from marl_cluster.env import default_train_config
 
-    decomposition = "independent" if k == 45 else "kmeans"
+    decomposition = _decomposition(k)
     cfg = default_train_config(map_name, preset, n_battles=battles, decomposition=decomposition,
-                               k=4 if k == 45 else k)
+                               k=4 if decomposition == "independent" else k)
     cfg = dataclasses.replace(cfg, buffer=buffer)
     trainer = make_train(cfg)
     compiled = compile_trainer(trainer, parallel.resolve_devices(devices))
     state = compiled.init()
     t0 = time.perf_counter()
     update = compiled.update.lower(state).compile()
-    return cfg, trainer.env.n_groups, update, state, time.perf_counter() - t0
+    return cfg, trainer.env.n_groups, update, state, time.perf_counter() - t0, trainer
+
+
+def _decomposition(k: int) -> str:
+    return "independent" if k in (0, 45) else "kmeans"
+
+
+def buffer_bytes_per_decision(trainer, cfg) -> float:
+    """Bytes of one rollout's trajectory (what the update keeps for its epochs) per decision, from
+    its shapes (`jax.eval_shape`, nothing runs)."""
+    import jax
+
+    from marl_cluster.agents import train
+
+    state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    traj = jax.eval_shape(lambda s: train.rollout(trainer.parts, s).traj, state)
+    total = sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(traj))
+    return total / (cfg.env.sim.n_battles * cfg.n_steps)
 
 
 def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str, repeats: int) -> dict:
@@ -62,8 +82,8 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
     parallel.use_host_devices(max(devices, parallel.usable_cores()))
     from benchmarks.common import peak_rss_mb, time_compiled
 
-    cfg, groups, update, state, compile_s = build(map_name, preset, k, battles, devices, buffer)
-    decomposition = "independent" if k == 45 else "kmeans"
+    cfg, groups, update, state, compile_s, trainer = build(map_name, preset, k, battles, devices, buffer)
+    decomposition = _decomposition(k)
     devs = parallel.resolve_devices(devices)
     box = [state]
 
@@ -78,6 +98,7 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
         "n_epochs": cfg.n_epochs, "decisions_per_update": cfg.steps_per_update,
         "decisions_per_s": cfg.steps_per_update / median, "update_s": median, "update_times_s": times,
         "compile_s": compile_s, "peak_rss_mb": peak_rss_mb(),
+        "buffer_bytes_per_decision": buffer_bytes_per_decision(trainer, cfg),
     }
 
 
@@ -95,7 +116,7 @@ def interleave(map_name: str, grid: list[tuple], repeats: int) -> list[dict]:
     runs = []
     for p, k, b, d, buf in grid:
         print(f"  compiling {map_name},{p},{k},{b},{d},{buf} ...", file=sys.stderr, flush=True)
-        cfg, groups, update, state, compile_s = build(map_name, p, k, b, d, buf)
+        cfg, groups, update, state, compile_s, _ = build(map_name, p, k, b, d, buf)
         state, _ = update(state)  # warm-up
         jax.block_until_ready(state)
         runs.append({"cfg": cfg, "update": update, "state": state, "times": [],
@@ -121,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.train_throughput", description=__doc__.splitlines()[0])
     ap.add_argument("--map", default="hill")
     ap.add_argument("--presets", nargs="+", default=["fast", "paper"])
-    ap.add_argument("--ks", nargs="+", type=int, default=[4, 45], help="groups; 45 = independent")
+    ap.add_argument("--ks", nargs="+", type=int, default=[4, 45],
+                    help="groups; 0 or 45 = independent (every ally its own group)")
     ap.add_argument("--battles", nargs="+", type=int, default=[256])
     ap.add_argument("--devices", nargs="+", type=int, default=[parallel.usable_cores()],
                     help="device counts to compare (default: one per core)")
@@ -137,17 +159,21 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(measure(m, p, int(k), int(b), int(d), buf, args.repeats)))
         return 0
     from marl_cluster.config import BUFFER_NAMES, PRESETS
-    from marl_cluster.sim.maps import MAPS
+    from marl_cluster.sim.maps import get_map
 
-    if args.map not in MAPS:
-        ap.error(f"--map {args.map!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
+    try:
+        get_map(args.map)
+    except ValueError as e:
+        ap.error(f"--map: {e}")
     for p in args.presets:
         if p not in PRESETS:
             ap.error(f"--presets: {p!r} is unknown; known presets: {', '.join(PRESETS)}")
     for b in args.buffers:
         if b not in BUFFER_NAMES:
             ap.error(f"--buffers: {b!r} is unknown; choose from {', '.join(BUFFER_NAMES)}")
-    for name, values in (("--ks", args.ks), ("--battles", args.battles), ("--devices", args.devices)):
+    if any(v < 0 for v in args.ks):
+        ap.error(f"--ks must all be >= 0 (0: independent), got {args.ks}")
+    for name, values in (("--battles", args.battles), ("--devices", args.devices)):
         if any(v < 1 for v in values):
             ap.error(f"{name} must all be positive, got {values}")
     for b in args.battles:
