@@ -129,15 +129,21 @@ def write_report(rows: list[dict], out: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(4.2 * len(METRICS), 3.6))
-    for ax, (part, metric, what, recip) in zip(axes, METRICS):
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
+    all_ns = sorted({r["n"] for r in rows})
+    for ax, (part, metric, what, recip) in zip(axes.flat, METRICS):
         for name, (ns, ys) in series_of(rows, part, metric, recip).items():
             ax.loglog(ns, ys, "o-", label=f"{name} (b = {fit_exponent(ns, ys):.2f})")
-        ax.set_title(what, fontsize=8)
+        ax.set_xticks(all_ns, [str(n) for n in all_ns])
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+        ax.set_title(what, fontsize=9)
         ax.set_xlabel("allies N (as many enemies)")
         ax.legend(fontsize=7)
         ax.grid(True, which="both", alpha=0.3)
+    for ax in list(axes.flat)[len(METRICS):]:
+        ax.axis("off")
     fig.tight_layout()
     fig.savefig(os.path.join(out, "scaling.png"), dpi=110)
     plt.close(fig)
