@@ -529,15 +529,16 @@ def test_bad_train_config_names_the_field(kwargs, field):
 # ------------------------------------------------------------------------------- runs that must learn
 
 
-@pytest.mark.parametrize("head", ["tanh", "discrete"])
-def test_smoke_training_learns_the_skirmish(head):
+@pytest.mark.parametrize("head, critic_units", [("tanh", "flat"), ("discrete", "flat"), ("discrete", "pooled")])
+def test_smoke_training_learns_the_skirmish(head, critic_units):
     """On the trivial skirmish map (6 allies walk to 3 holding enemies) the win rate rises clearly
-    above the untrained policy's within a few updates, with either kind of action head."""
+    above the untrained policy's within a few updates, with either kind of action head, and with
+    the critic that pools over units (issue 18) as with the one that flattens them."""
     # stance "move": with attack_move the members fight on their own and an untrained policy
     # already wins 93 % here, leaving nothing for PPO to learn
     cfg = default_train_config("skirmish", "smoke", n_battles=64, k=2, stance="move")
     cfg = dataclasses.replace(cfg, n_steps=16, total_steps=64 * 16 * 20, updates_per_chunk=5, n_minibatches=4,
-                              lr=1e-3, head=head)
+                              lr=1e-3, head=head, critic_units=critic_units)
     compiled = train.compile_trainer(train.make_train(cfg), jax.local_devices()[:1])
     ts = compiled.init()
     rates = []
