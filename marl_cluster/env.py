@@ -62,12 +62,7 @@ def default_train_config(map_name: str = "hill", preset: str = "fast", **env_kwa
     (its spawn curriculum, `MapSpec.train_spawn_spread`; its head, `TRAIN_HEADS`). Keyword arguments
     set `SimConfig` or `EnvConfig` fields; `n_battles` defaults to `config.TRAIN_BATTLES`. Validated
     like `ClusterEnv`."""
-    try:
-        spec = maps.get_map(map_name)
-    except ValueError:
-        raise ValueError(f"SimConfig.map must be one of {sorted(maps.MAPS)} (or MAP_xS, the map scaled by S), "
-                         f"got {map_name!r}") from None
-    env_kwargs.setdefault("spawn_spread", spec.train_spawn_spread)
+    env_kwargs.setdefault("spawn_spread", maps.sim_map(map_name).train_spawn_spread)
     sim_kwargs = {k: env_kwargs.pop(k) for k in list(env_kwargs) if k in SimConfig.__dataclass_fields__}
     sim_kwargs.setdefault("n_battles", TRAIN_BATTLES)
     cfg = TrainConfig(env=EnvConfig(sim=SimConfig(map=map_name, **sim_kwargs), **env_kwargs), preset=preset,
@@ -146,6 +141,8 @@ class ClusterEnv:
         types = np.zeros(na + sc.n_enemies, np.int32) if self.unit_type is None else self.unit_type
         self.n_ally_types = len(np.unique(types[:na]))
         self.n_enemy_types = len(np.unique(types[na:]))
+        # [A, Ta] each ally's type one-hot, for kmeans_features' type coordinates
+        self._ally_type_hot = (types[:na, None] == np.unique(types[:na])[None, :]).astype(np.float32)
 
     # ------------------------------------------------------------------ params and spaces
     def default_params(self) -> EnvParams:
@@ -198,9 +195,7 @@ class ClusterEnv:
         u = self.scenario.params.units
         cols = []
         if self.n_ally_types > 1 and cfg.kmeans_type_weight > 0:
-            t = self.unit_type[:na]
-            hot = (t[:, None] == np.unique(t)[None, :]).astype(np.float32)
-            cols.append(jnp.asarray(hot * cfg.kmeans_type_weight))
+            cols.append(jnp.asarray(self._ally_type_hot * cfg.kmeans_type_weight))
         if cfg.kmeans_health_weight > 0:
             frac = observe.health_fraction(battle.health[:na], battle.shield[:na], u.max_health[:na],
                                            u.max_shield[:na])

@@ -298,15 +298,19 @@ class Scenario:
         return int(self.spawn.squad_slots.shape[1])
 
 
+def sim_map(name: str) -> MapSpec:
+    """`get_map` for `SimConfig.map`: the ValueError names the field."""
+    try:
+        return get_map(name)
+    except ValueError:
+        raise ValueError(f"SimConfig.map must be one of {sorted(MAPS)} (or MAP_xS, the map scaled by S), "
+                         f"got {name!r}") from None
+
+
 def scenario_for(sim: SimConfig) -> Scenario:
     """The validated `Scenario` of a `SimConfig`: its map must be known and able to place the
     armies. Raises ValueError naming the field, the value and what is allowed."""
-    try:
-        spec = get_map(sim.map)
-    except ValueError:
-        raise ValueError(f"SimConfig.map must be one of {sorted(MAPS)} (or MAP_xS, the map scaled by S), "
-                         f"got {sim.map!r}") from None
-    spec = scaled(spec, sim.map_scale)
+    spec = scaled(sim_map(sim.map), sim.map_scale)
     return make_scenario(spec, sim.n_allies, sim.n_enemies,
                          ally_targeting=sim.ally_targeting, enemy_targeting=sim.enemy_targeting,
                          live_allies=sim.live_allies, live_enemies=sim.live_enemies)
@@ -351,10 +355,11 @@ def make_scenario(
 
     ally_slots = spec.allies.slots(na)
     squad_slots = np.stack([s.formation.slots(ne) for s in spec.squads])
+    # enemies per squad without a random split (with one, `reset` draws them)
+    counts = _shares_to_counts([q.share for q in spec.squads], ne) if spec.split is None else None
     if spec.split is None:
         # a squad only ever fills its own share of the slots: lay its formation out for that many
         # (the rows after them are never used), and check only those
-        counts = _shares_to_counts([q.share for q in spec.squads], ne)
         for i, (q, c) in enumerate(zip(spec.squads, counts)):
             squad_slots[i, :c] = q.formation.slots(int(c))
         placed = [sl[:c] for sl, c in zip(squad_slots, counts)]
@@ -382,7 +387,6 @@ def make_scenario(
         lo, hi = parse_live_range(live_enemies, "SimConfig.live_enemies", ne)
     a_lo, a_hi = (na, na) if live_allies is None else parse_live_range(live_allies, "SimConfig.live_allies", na)
     if spec.split is None:
-        counts = _shares_to_counts([s.share for s in spec.squads], ne)
         split = np.asarray([-1.0, -1.0], np.float32)
     else:
         if len(spec.squads) != 2:
