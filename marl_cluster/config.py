@@ -231,7 +231,7 @@ class SimConfig:
 
 
 # --------------------------------------------------------------------------------------- env
-DECOMPOSITIONS = ("kmeans", "kmeans_features", "independent", "grid", "army_grid")
+DECOMPOSITIONS = ("kmeans", "kmeans_features", "kmeans_learned", "independent", "grid", "army_grid")
 STANCE_NAMES = tuple(s.label for s in GROUP_STANCES)
 TERMINAL_POTENTIALS = ("zero", "final")  # EnvConfig.terminal_potential
 # the image size of an environment used on its own (EnvConfig.resolution None, no TrainConfig);
@@ -263,6 +263,12 @@ class EnvConfig:
     # has no type coordinates; a weight of 0 drops its coordinates.
     kmeans_type_weight: float = 10.0
     kmeans_health_weight: float = 2.0
+    # decomposition 'kmeans_learned': `kmeans_features` whose type weight the policy picks at each
+    # decision from these values (cells), a categorical action of the whole army beside the groups'
+    # moves; the next decision's groups are clustered with it. An episode's first clustering, and
+    # an actor that gives no choice (the adapters, the scripted group policies), use
+    # `kmeans_type_weight`. 0 groups by place alone, 30 by type first on any allied block here.
+    learned_type_weights: tuple[float, ...] = (0.0, 3.0, 10.0, 30.0)
     # square observation images, R x R (the paper: 84). None: the preset's `NetConfig.resolution`
     # when trained (`TrainConfig.resolved_env`), DEFAULT_RESOLUTION when the env is used alone
     resolution: int | None = None
@@ -317,6 +323,11 @@ class EnvConfig:
         check_int(c, "kmeans_inits", self.kmeans_inits, 1)
         check_float(c, "kmeans_type_weight", self.kmeans_type_weight, 0.0)
         check_float(c, "kmeans_health_weight", self.kmeans_health_weight, 0.0)
+        w = self.learned_type_weights
+        if not isinstance(w, tuple) or len(w) < 2:
+            raise ValueError(f"{c}.learned_type_weights must be a tuple of at least 2 weights (cells), got {w!r}")
+        for i, v in enumerate(w):
+            check_float(c, f"learned_type_weights[{i}]", v, 0.0)
         if self.resolution is not None:
             check_int(c, "resolution", self.resolution, 8, 512)
         check_float(c, "action_scale", self.action_scale, 0.0, lo_open=True)
@@ -519,8 +530,12 @@ class TrainConfig:
 
 # --------------------------------------------------------------------------------------- JSON
 def config_to_dict(cfg) -> dict:
-    """A (nested) config as plain JSON-able data."""
-    return dataclasses.asdict(cfg)
+    """A (nested) config as plain JSON-able data (tuples as lists, as JSON reads them back)."""
+    def plain(v):
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return [plain(x) for x in v] if isinstance(v, (tuple, list)) else v
+    return plain(dataclasses.asdict(cfg))
 
 
 def _fields_of(cls, d, where: str) -> dict:
@@ -557,6 +572,7 @@ def train_config_from_dict(d: dict) -> TrainConfig:
     top = {**_ABSENT_FROM_OLDER_RUNS, **top}
     env = _fields_of(EnvConfig, top.get("env", {}), "config 'env'")
     sim = _fields_of(SimConfig, env.get("sim", {}), "config 'env.sim'")
+    env = {k: _tuples(v) for k, v in env.items()}  # JSON lists back to tuples (learned_type_weights)
     env["sim"] = SimConfig(**sim)
     preset = top.get("preset", TrainConfig.preset)
     if preset in PRESETS and env.get("resolution") == PRESETS[preset].resolution:
@@ -589,6 +605,11 @@ def _parse(path: str, type_text: str, text: str):
             return float(text)
         except ValueError:
             raise ValueError(f"{path} must be a number, got {text!r}") from None
+    if kind == "tuple[float, ...]":  # comma-separated, e.g. "0,3,10,30"
+        try:
+            return tuple(float(v) for v in text.strip("()[] ").split(","))
+        except ValueError:
+            raise ValueError(f"{path} must be comma-separated numbers (e.g. 0,3,10), got {text!r}") from None
     return text
 
 

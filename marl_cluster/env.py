@@ -6,7 +6,10 @@ params)`) for one battle, to be vmapped over battles, plus `BraxClusterEnv`, an 
 `Env` interface so brax's training wrappers (vmap, episode, auto-reset) can drive it.
 
 Observation: `control.observe.Observation` (G groups, R x R images). Action: [G, 2] in [-1, 1]^2,
-one move per group (ignored for empty groups). Reward per decision: (damage dealt - damage taken)
+one move per group (ignored for empty groups); with `decomposition='kmeans_learned'` it may be a
+pair (moves [G, 2], choice [] int32), the choice an index into `EnvConfig.learned_type_weights`: the
+type weight the groups of the next decision are clustered with (a bare [G, 2] keeps
+`kmeans_type_weight`). Reward per decision: (damage dealt - damage taken)
 / the enemy army's total health, + `win_bonus` on a win, - `loss_penalty` on a loss,
 - `timeout_penalty` on a time-out.
 """
@@ -40,6 +43,9 @@ def check_config(config: EnvConfig) -> Scenario:
     c = "EnvConfig"
     if config.decomposition != "independent":
         check_int(c, "k", config.k, 1, scenario.n_allies)
+    if config.decomposition == "kmeans_learned" and len(set(scenario.composition[:scenario.n_allies])) < 2:
+        raise ValueError(f"{c}.decomposition='kmeans_learned' picks a unit-type weight, so it needs a map with "
+                         f"several allied unit types; map {config.sim.map!r} has one")
     if config.spawn_spread > 0 and maps.get_map(config.sim.map).spawn_region is None:
         with_region = sorted(m for m, spec in maps.MAPS.items() if spec.spawn_region is not None)
         raise ValueError(
@@ -180,21 +186,37 @@ class ClusterEnv:
         """Features per unit in `Observation.units`: 4, plus a type one-hot on a mixed map."""
         return 4 if self.unit_type is None else 4 + len(self.scenario.unit_types)
 
+    @property
+    def n_cluster_choices(self) -> int:
+        """Type weights the policy picks from each decision (`kmeans_learned`), else 0."""
+        return len(self.config.learned_type_weights) if self.config.decomposition == "kmeans_learned" else 0
+
     # ------------------------------------------------------------------ pieces
-    def cluster(self, key, battle: BattleState, prev: Groups | None) -> Groups:
-        """Group the living allies (warm-started from `prev` where the method uses it)."""
+    def cluster(self, key, battle: BattleState, prev: Groups | None, choice=None) -> Groups:
+        """Group the living allies (warm-started from `prev` where the method uses it). `choice`
+        ([] int32, `kmeans_learned` only): the index of the type weight in
+        `EnvConfig.learned_type_weights`; None uses `kmeans_type_weight`."""
         na = self.scenario.n_allies
-        features = self.cluster_features(battle) if self.config.decomposition == "kmeans_features" else None
+        features = None
+        if self.config.decomposition in ("kmeans_features", "kmeans_learned"):
+            weight = None
+            if choice is not None and self.n_cluster_choices:
+                weight = jnp.asarray(self.config.learned_type_weights, jnp.float32)[choice]
+            features = self.cluster_features(battle, weight)
         return self._decompose(key, battle.pos[:na], battle.alive[:na], prev, features)
 
-    def cluster_features(self, battle: BattleState) -> jnp.ndarray:
+    def cluster_features(self, battle: BattleState, type_weight=None) -> jnp.ndarray:
         """[A, F] what `kmeans_features` clusters on beside positions, in cells: each ally's type
         one-hot times `kmeans_type_weight` (only on a map with several ally types) and its health
-        fraction times `kmeans_health_weight` (only when that weight is not 0)."""
+        fraction times `kmeans_health_weight` (only when that weight is not 0). `type_weight` ([]
+        traced, `kmeans_learned`'s pick) replaces `kmeans_type_weight`; a 0 then puts every ally at
+        the same type coordinates, which is position and health K-means."""
         cfg, na = self.config, self.scenario.n_allies
         u = self.scenario.params.units
         cols = []
-        if self.n_ally_types > 1 and cfg.kmeans_type_weight > 0:
+        if self.n_ally_types > 1 and type_weight is not None:
+            cols.append(jnp.asarray(self._ally_type_hot) * type_weight)
+        elif self.n_ally_types > 1 and cfg.kmeans_type_weight > 0:
             cols.append(jnp.asarray(self._ally_type_hot * cfg.kmeans_type_weight))
         if cfg.kmeans_health_weight > 0:
             frac = observe.health_fraction(battle.health[:na], battle.shield[:na], u.max_health[:na],
@@ -270,12 +292,15 @@ class ClusterEnv:
         sc = params.scenario
         na = self.scenario.n_allies
         battle = state.battle
+        choice = None
+        if isinstance(actions, tuple):  # kmeans_learned: (moves [G, 2], type-weight choice [])
+            actions, choice = actions
         orders = execute.execute(
             state.groups, actions, battle.pos[:na], self.config.action_scale, sc.params.size, self._stance
         )
         battle = rollout.set_ally_orders(battle, orders, na)
         battle, ticks, (tick_states, tick_infos) = rollout.run_ticks_kept(battle, sc, self.config.sim.frame_skip)
-        groups = self.cluster(key, battle, state.groups)
+        groups = self.cluster(key, battle, state.groups, choice)
         out = battle.outcome
         was_running = state.battle.outcome == RUNNING
         win = was_running & (out == WIN)

@@ -202,7 +202,7 @@ def record_policy_episode(trainer, variables, key):
         k_act, k_env = jax.random.split(k)
         obs = env.observe(state.battle, state.groups, params)
         batch = jax.tree_util.tree_map(lambda a: a[None], obs)
-        actions = trainer.policy(variables, batch, k_act, True)[0]
+        actions = jax.tree_util.tree_map(lambda a: a[0], trainer.policy(variables, batch, k_act, True))
         state, _, _, _, ticks = env.advance_ticks(k_env, state, actions, params)
         return state, ticks
 

@@ -159,16 +159,103 @@ def test_kmeans_features_config_is_validated():
         EnvConfig(decomposition="kmeans-features")
 
 
-def test_a_mixed_map_trains_with_feature_kmeans(tiny_env):
+@pytest.mark.parametrize("decomposition", ["kmeans_features", "kmeans_learned"])
+def test_a_mixed_map_trains_with_feature_kmeans(tiny_env, decomposition):
     """Two smoke-sized updates on the tiny mixed map: the network takes the type channels, the
-    update runs and its parameters stay finite."""
+    update runs and its parameters stay finite. With `kmeans_learned` the choice head learns
+    (its gradient is not zero) and the trained policy plays through the evaluation path."""
+    from marl_cluster import evaluation
     from marl_cluster.agents import train
     from marl_cluster.env import default_train_config
 
-    cfg = default_train_config(TINY.name, "smoke", n_battles=8, k=2, decomposition="kmeans_features")
+    cfg = default_train_config(TINY.name, "smoke", n_battles=8, k=2, decomposition=decomposition)
     cfg = dataclasses.replace(cfg, n_steps=4, total_steps=8 * 4 * 2, updates_per_chunk=2, n_minibatches=2)
-    compiled = train.compile_trainer(train.make_train(cfg), jax.local_devices()[:1])
-    ts, m = compiled.chunk(compiled.init())
+    trainer = train.make_train(cfg)
+    compiled = train.compile_trainer(trainer, jax.local_devices()[:1])
+    ts0 = compiled.init()
+    ts, m = compiled.chunk(ts0)
     assert int(ts.update[0]) == 2 and bool(m.params_finite.all())
     kernels = [x for x in jax.tree_util.tree_leaves(ts.params) if x.ndim == 5]  # [seeds, p, p, C_in, C_out]
     assert kernels and kernels[0].shape[3] == 2 + 4  # Ta local + (Ta + Te) world channels
+    assert ("choice" in ts.params) == (decomposition == "kmeans_learned")
+    if decomposition == "kmeans_learned":
+        assert ts.params["choice"]["kernel"].shape[-1] == len(cfg.env.learned_type_weights)
+        assert not np.allclose(np.asarray(ts.params["choice"]["kernel"]), np.asarray(ts0.params["choice"]["kernel"]))
+        variables = {"params": jax.tree_util.tree_map(lambda a: a[0], ts.params)}
+        out = evaluation.make_evaluate(trainer, 4)(variables, jax.random.PRNGKey(0))
+        assert out["outcome"].shape == (4,)
+
+
+# ------------------------------------------------------------------ kmeans_learned (issue 17, item 4)
+def _learned_env(**kw):
+    return ClusterEnv(EnvConfig(sim=SimConfig(map=TINY.name, n_battles=1), decomposition="kmeans_learned", k=2,
+                                resolution=8, **kw))
+
+
+def test_kmeans_learned_clusters_with_the_chosen_weight(tiny_env):
+    """A decision given (moves, choice c) groups the survivors exactly as `kmeans_features` with
+    `kmeans_type_weight` = learned_type_weights[c] does; a bare move array keeps the config's weight."""
+    weights = (0.0, 10.0)
+    env = _learned_env(learned_type_weights=weights, kmeans_type_weight=10.0)
+    params = env.default_params()
+    _, state = env.reset(jax.random.PRNGKey(0), params)
+    # allies 0-2 on the left, 3-5 on the right; the types alternate (0, 1, 0, 1, 0, 1), so grouping
+    # by place and grouping by type disagree
+    left_right = jnp.asarray([[4.0, 10.0], [4.0, 13.0], [4.0, 16.0], [28.0, 10.0], [28.0, 13.0], [28.0, 16.0]])
+    state = state.replace(battle=state.battle.replace(pos=state.battle.pos.at[:6].set(left_right)))
+    moves = jnp.zeros(env.action_shape)
+    key = jax.random.PRNGKey(1)
+    for c, w in enumerate(weights):
+        ref = ClusterEnv(EnvConfig(sim=SimConfig(map=TINY.name, n_battles=1), decomposition="kmeans_features", k=2,
+                                   resolution=8, kmeans_type_weight=w))
+        _, want, *_ = ref.step_env(key, state, moves, ref.default_params())
+        _, got, *_ = env.step_env(key, state, (moves, jnp.int32(c)), params)
+        np.testing.assert_array_equal(np.asarray(got.groups.labels), np.asarray(want.groups.labels))
+        np.testing.assert_allclose(np.asarray(got.groups.centers), np.asarray(want.groups.centers))
+    _, bare, *_ = env.step_env(key, state, moves, params)
+    np.testing.assert_array_equal(np.asarray(bare.groups.labels), np.asarray(got.groups.labels))  # weight 10
+    # so the choice decides the groups: weight 10 splits by type, weight 0 by place
+    _, by_place, *_ = env.step_env(key, state, (moves, jnp.int32(0)), params)
+    types = np.asarray(env.unit_type[: env.scenario.n_allies])
+    by_type = np.asarray(got.groups.labels)
+    assert all(len(set(types[by_type == g])) == 1 for g in range(2))
+    place = np.asarray(by_place.groups.labels)
+    assert len(set(place[:3])) == 1 and len(set(place[3:])) == 1 and place[0] != place[3]
+
+
+def test_kmeans_learned_is_validated_before_anything_compiles(tiny_env):
+    from marl_cluster.config import override
+
+    with pytest.raises(ValueError, match="learned_type_weights must be a tuple of at least 2"):
+        EnvConfig(decomposition="kmeans_learned", learned_type_weights=(1.0,))
+    with pytest.raises(ValueError, match=r"learned_type_weights\[1\] must be >= 0"):
+        EnvConfig(decomposition="kmeans_learned", learned_type_weights=(1.0, -2.0))
+    with pytest.raises(ValueError, match="several allied unit types; map 'hill' has one"):
+        ClusterEnv(EnvConfig(sim=SimConfig(map="hill"), decomposition="kmeans_learned"))
+    cfg = override(EnvConfig(), "learned_type_weights", "0, 5,20")
+    assert cfg.learned_type_weights == (0.0, 5.0, 20.0)
+    with pytest.raises(ValueError, match="comma-separated numbers"):
+        override(EnvConfig(), "learned_type_weights", "0,heavy")
+
+
+def test_with_choice_adds_one_agent_column():
+    """The choice's column of log_prob and entropy is its own categorical's; the groups' columns are
+    the base distribution's."""
+    from marl_cluster.agents.distributions import FactorizedCategorical, WithChoice
+
+    base = FactorizedCategorical(2, 3)
+    dist = WithChoice(base, 4)
+    g_logits = jax.random.normal(jax.random.PRNGKey(0), (5, 2, 6))
+    c_logits = jnp.log(jnp.asarray([[0.1, 0.2, 0.3, 0.4]] * 5))
+    raw = dist.sample_no_postprocessing((g_logits, c_logits), jax.random.PRNGKey(1))
+    assert raw[0].shape == (5, 2, 2) and raw[1].shape == (5,) and raw[1].dtype == jnp.int32
+    lp = dist.log_prob((g_logits, c_logits), raw)
+    assert lp.shape == (5, 3)
+    np.testing.assert_allclose(np.asarray(lp[:, :2]), np.asarray(base.log_prob(g_logits, raw[0])), rtol=1e-6)
+    np.testing.assert_allclose(np.exp(np.asarray(lp[:, 2])), np.asarray([0.1, 0.2, 0.3, 0.4])[np.asarray(raw[1])],
+                               rtol=1e-5)
+    ent = dist.entropy((g_logits, c_logits), None)
+    p = np.asarray([0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_allclose(np.asarray(ent[:, 2]), -(p * np.log(p)).sum(), rtol=1e-5)
+    moves, choice = dist.mode((g_logits, c_logits))
+    assert moves.shape == (5, 2, 2) and bool((choice == 3).all())

@@ -107,3 +107,48 @@ def binned_normal_logits(out, n_bins: int):
     values = jnp.linspace(-1.0, 1.0, n_bins)
     z = (values - loc[..., None]) / std[..., None]  # [..., D, n_bins]
     return (-0.5 * z * z).reshape(out.shape[:-1] + (d * n_bins,))
+
+
+class WithChoice:
+    """The groups' move distribution `base` plus one categorical of the whole army over
+    `n_choices` values (`kmeans_learned`'s type weight), drawn independently given the observation.
+
+    logits: a pair (group logits [..., G, P], choice logits [..., C]); the raw action a pair (the
+    base's raw [..., G, D], the choice [...] int32); the action the env takes, a pair (moves
+    [..., G, D], the choice). `log_prob` and `entropy` are [..., G + 1]: the groups' columns, then the
+    choice's, so PPO treats the army's chooser as one more agent sharing the team's advantage, with
+    its own clipped ratio (`train.policy_mask` gives its column a True mask).
+    """
+
+    def __init__(self, base, n_choices: int):
+        if n_choices < 2:
+            raise ValueError(f"WithChoice: n_choices must be at least 2, got {n_choices}")
+        self.base = base
+        self.n_choices = n_choices
+
+    def sample_no_postprocessing(self, logits, key):
+        k_base, k_choice = jax.random.split(key)
+        group_logits, choice_logits = logits
+        choice = jax.random.categorical(k_choice, choice_logits, axis=-1).astype(jnp.int32)
+        return self.base.sample_no_postprocessing(group_logits, k_base), choice
+
+    def postprocess(self, raw):
+        return self.base.postprocess(raw[0]), raw[1]
+
+    def log_prob(self, logits, raw):
+        lp = jnp.take_along_axis(jax.nn.log_softmax(logits[1], axis=-1), raw[1][..., None].astype(jnp.int32), -1)
+        return jnp.concatenate([self.base.log_prob(logits[0], raw[0]), lp], axis=-1)
+
+    def entropy(self, logits, key):
+        lp = jax.nn.log_softmax(logits[1], axis=-1)
+        ent = -(jnp.exp(lp) * lp).sum(-1, keepdims=True)
+        return jnp.concatenate([self.base.entropy(logits[0], key), ent], axis=-1)
+
+    def mode(self, logits):
+        return self.base.mode(logits[0]), jnp.argmax(logits[1], axis=-1).astype(jnp.int32)
+
+    def mean(self, logits):  # the moves' mean; a choice has no mean, so its mode
+        return self.base.mean(logits[0]), jnp.argmax(logits[1], axis=-1).astype(jnp.int32)
+
+    def sample(self, logits, key):
+        return self.postprocess(self.sample_no_postprocessing(logits, key))

@@ -34,7 +34,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from marl_cluster.agents.distributions import FactorizedCategorical, binned_normal_logits
+from marl_cluster.agents.distributions import FactorizedCategorical, WithChoice, binned_normal_logits
 from marl_cluster.config import CATEGORICAL_HEADS, PRESETS, NetConfig
 from marl_cluster.control.observe import Observation
 
@@ -121,7 +121,7 @@ class _MaskedLSTM(nn.Module):
 class ActorCritic(nn.Module):
     """obs (one battle) -> (logits [G, P], value []): P = 2 action_dim for a NormalTanhDistribution
     ("tanh", "linear"), action_dim x action_bins for a FactorizedCategorical ("discrete",
-    "binned_normal")."""
+    "binned_normal"). With `n_choices` the logits are a pair (logits [G, P], choice logits [C])."""
 
     cfg: NetConfig
     action_dim: int = 2  # the environment's action size per group
@@ -129,6 +129,9 @@ class ActorCritic(nn.Module):
     action_bins: int = 5  # TrainConfig.action_bins: values per action component (categorical heads)
     critic_units: str = "flat"  # TrainConfig.critic_units: "flat" or "pooled"
     n_allies: int | None = None  # the first n_allies rows of obs.units are allies ("pooled" needs it)
+    # kmeans_learned (ClusterEnv.n_cluster_choices): logits over the type weights from the groups'
+    # pooled Bi-LSTM output, returned as (group logits, choice logits); 0: no such head
+    n_choices: int = 0
 
     @nn.compact
     def __call__(self, obs: Observation, train: bool = False):
@@ -199,6 +202,9 @@ class ActorCritic(nn.Module):
         for width in c.critic:
             v = nn.relu(nn.Dense(width)(v))
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(v)[0]
+        if self.n_choices:  # the army's own action: which type weight the next grouping uses
+            choice = nn.Dense(self.n_choices, kernel_init=nn.initializers.orthogonal(0.01), name="choice")(pooled)
+            return (logits, choice), value
         return logits, value
 
 
@@ -219,13 +225,15 @@ def pool_units(units: jnp.ndarray, n_allies: int | None, width: int) -> jnp.ndar
     return jnp.concatenate(out)
 
 
-def action_distribution(action_dim: int = 2, head: str = "tanh", action_bins: int = 5):
+def action_distribution(action_dim: int = 2, head: str = "tanh", action_bins: int = 5, n_choices: int = 0):
     """The per-group action distribution over the network's outputs: brax's tanh-Gaussian over
     2 `action_dim` outputs, or with the "discrete" head `action_dim` categoricals of `action_bins`
-    values each (`agents.distributions.FactorizedCategorical`, also the "binned_normal" head's)."""
+    values each (`agents.distributions.FactorizedCategorical`, also the "binned_normal" head's).
+    With `n_choices` it is wrapped in `distributions.WithChoice` (the army's type-weight pick)."""
     from marl_cluster.brax_import import import_brax
 
     if head in CATEGORICAL_HEADS:
-        return FactorizedCategorical(action_dim, action_bins)
-
-    return import_brax("brax.training.distribution").NormalTanhDistribution(event_size=action_dim)
+        base = FactorizedCategorical(action_dim, action_bins)
+    else:
+        base = import_brax("brax.training.distribution").NormalTanhDistribution(event_size=action_dim)
+    return WithChoice(base, n_choices) if n_choices else base

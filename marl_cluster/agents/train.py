@@ -65,8 +65,10 @@ class Transition:
     """One decision in every battle (leading [B]; the rollout stacks them to [T, B])."""
 
     source: object  # what the `Buffer` keeps of the observation
-    raw_action: jnp.ndarray  # [B, G, D] pre-tanh sample, or int32 bin indices (D = ClusterEnv.action_shape[-1])
-    log_prob: jnp.ndarray  # [B, G]
+    # [B, G, D] pre-tanh sample, or int32 bin indices (D = ClusterEnv.action_shape[-1]); with
+    # kmeans_learned a pair (that, the type-weight choice [B] int32)
+    raw_action: jnp.ndarray
+    log_prob: jnp.ndarray  # [B, G] ([B, G + 1] with kmeans_learned: `policy_mask`)
     value: jnp.ndarray  # [B]
     reward: jnp.ndarray  # [B]
     done: jnp.ndarray  # [B] bool
@@ -251,6 +253,15 @@ def forward(parts: Parts, variables: dict, obs: Observation, train: bool):
     return logits, values, stats
 
 
+def policy_mask(parts: Parts, obs: Observation) -> jnp.ndarray:
+    """[N, G] which columns of the policy's log-probabilities are acting agents: the living groups,
+    and with `kmeans_learned` a last column [N, G + 1] for the army's type-weight choice, always
+    acting (`distributions.WithChoice`)."""
+    if not parts.env.n_cluster_choices:
+        return obs.mask
+    return jnp.concatenate([obs.mask, jnp.ones(obs.mask.shape[:-1] + (1,), bool)], axis=-1)
+
+
 def variables_of(parts: Parts, params: dict, batch_stats: dict) -> dict:
     return {"params": params, **({"batch_stats": batch_stats} if parts.batch_norm else {})}
 
@@ -324,9 +335,10 @@ def loss(parts: Parts, params: dict, batch_stats: dict, mb: Batch, key: jax.Arra
     obs = jax.vmap(parts.buffer.load)(mb.source)
     logits, value, new_stats = forward(parts, variables_of(parts, params, batch_stats), obs, train=True)
     log_prob = parts.dist.log_prob(logits, mb.raw_action)
-    pl, clip_frac = ppo.policy_loss(log_prob, mb.log_prob, mb.advantage, obs.mask, cfg.clip_eps)
+    mask = policy_mask(parts, obs)
+    pl, clip_frac = ppo.policy_loss(log_prob, mb.log_prob, mb.advantage, mask, cfg.clip_eps)
     vl = ppo.value_loss(value, mb.value, mb.target, cfg.clip_eps)
-    ent = ppo.masked_mean(parts.dist.entropy(logits, key), obs.mask)
+    ent = ppo.masked_mean(parts.dist.entropy(logits, key), mask)
     total = pl + cfg.vf_coef * vl - ent_coef * ent
     return total, LossAux(policy_loss=pl, value_loss=vl, entropy=ent, clip_frac=clip_frac, batch_stats=new_stats)
 
@@ -413,7 +425,8 @@ def update(parts: Parts, state: TrainState) -> tuple[TrainState, UpdateMetrics]:
 
 def policy(parts: Parts, variables: dict, obs: Observation, key: jax.Array, deterministic: bool = False):
     """Actions [B, G, D] for observations [B]: the deterministic action (the distribution's mode,
-    or its mean with `TrainConfig.deterministic_action="mean"`), or a sample."""
+    or its mean with `TrainConfig.deterministic_action="mean"`), or a sample. With
+    `kmeans_learned` a pair (moves [B, G, D], type-weight choices [B]), which `ClusterEnv.step` takes."""
     logits, _, _ = forward(parts, variables, obs, train=False)
     if not deterministic:
         return parts.dist.sample(logits, key)
@@ -462,8 +475,9 @@ def make_parts(config: TrainConfig) -> Parts:
         env=env,
         env_params=env_params,
         net=networks.ActorCritic(net_cfg, action_dim=action_dim, head=config.head, action_bins=config.action_bins,
-                                 critic_units=config.critic_units, n_allies=env.scenario.n_allies),
-        dist=networks.action_distribution(action_dim, config.head, config.action_bins),
+                                 critic_units=config.critic_units, n_allies=env.scenario.n_allies,
+                                 n_choices=env.n_cluster_choices),
+        dist=networks.action_distribution(action_dim, config.head, config.action_bins, env.n_cluster_choices),
         tx=optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(schedule, eps=1e-5)),
         buffer=BUFFERS[config.buffer](env, env_params),
         batch_norm=net_cfg.norm == "batch",

@@ -1,8 +1,10 @@
 """Ways to split the living allies into groups, behind one interface so the trainer swaps them by
 name: `kmeans` (the paper's method), `kmeans_features` (K-means on position plus weighted unit
-type and health, the paper's closing conjecture for mixed armies), `independent` (every ally its own group, the paper's
-baseline), `grid` (fixed rectangular sectors of the map, as in Stanescu & Buro) and `army_grid`
-(rectangular sectors of the living allies' bounding box, recomputed every decision).
+type and health, the paper's closing conjecture for mixed armies), `kmeans_learned` (the same, with
+the type weight picked by the policy each decision: `env.ClusterEnv.cluster`), `independent`
+(every ally its own group, the paper's baseline), `grid` (fixed rectangular sectors of the map,
+as in Stanescu & Buro) and `army_grid` (rectangular sectors of the living allies' bounding box,
+recomputed every decision).
 
 Every decomposition maps (key, ally positions [A, 2], ally alive [A], previous groups, and for
 `kmeans_features` the allies' weighted features [A, F]) to `Groups` with a fixed number G of
@@ -142,7 +144,7 @@ def make_decompose(name: str, k: int, iters: int, size: tuple[float, float], n_i
     `features` [A, F]: what `kmeans_features` clusters on beside the positions, unused by the rest)."""
     if name == "kmeans":
         return lambda key, pos, alive, prev, features=None: kmeans(key, pos, alive, k, iters, prev, n_init)
-    if name == "kmeans_features":
+    if name in ("kmeans_features", "kmeans_learned"):  # learned: the env weighs the features per decision
         def with_features(key, pos, alive, prev, features=None):
             if features is None:
                 raise ValueError("kmeans_features needs the allies' features [A, F] (ClusterEnv.cluster_features)")
@@ -156,7 +158,7 @@ def make_decompose(name: str, k: int, iters: int, size: tuple[float, float], n_i
         return lambda key, pos, alive, prev, features=None: grid(pos, alive, k, size_arr, shape)
     if name == "army_grid":
         return lambda key, pos, alive, prev, features=None: army_grid(pos, alive, k)
-    raise ValueError(f"decomposition {name!r} is unknown; allowed: 'kmeans', 'kmeans_features', 'independent', "
-                     "'grid', 'army_grid'")
+    raise ValueError(f"decomposition {name!r} is unknown; allowed: 'kmeans', 'kmeans_features', 'kmeans_learned', "
+                     "'independent', 'grid', 'army_grid'")
 
 
