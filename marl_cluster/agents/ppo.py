@@ -39,29 +39,34 @@ def compute_gae(
 
 
 def policy_loss(
-    log_prob: jnp.ndarray, old_log_prob: jnp.ndarray, advantage: jnp.ndarray, mask: jnp.ndarray, clip: float
+    log_prob: jnp.ndarray, old_log_prob: jnp.ndarray, advantage: jnp.ndarray, mask: jnp.ndarray, clip: float,
+    n=None,
 ) -> tuple[jnp.ndarray, jnp.ndarray]:
     """Clipped surrogate, averaged over living groups.
 
     log_prob, old_log_prob, mask: [N, G]; advantage: [N] (the team's, broadcast over groups).
-    Returns (loss, fraction of group-samples whose ratio was clipped).
+    `n`: what to divide the sums by; None: the living group-samples here (a shard of a batch passes
+    the whole batch's count, so the shards' losses add up to the batch's). Returns (loss, fraction
+    of group-samples whose ratio was clipped).
     """
     ratio = jnp.exp(log_prob - old_log_prob)
     adv = advantage[:, None]
     surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - clip, 1.0 + clip) * adv)
     m = mask.astype(jnp.float32)
-    n = jnp.maximum(m.sum(), 1.0)
+    n = jnp.maximum(m.sum() if n is None else n, 1.0)
     clipped = (jnp.abs(ratio - 1.0) > clip).astype(jnp.float32)
     return -(surrogate * m).sum() / n, (clipped * m).sum() / n
 
 
-def value_loss(value: jnp.ndarray, old_value: jnp.ndarray, target: jnp.ndarray, clip: float) -> jnp.ndarray:
-    """Clipped value loss (PPO2 style), 0.5 * mean of the larger squared error. All [N]."""
+def value_loss(value: jnp.ndarray, old_value: jnp.ndarray, target: jnp.ndarray, clip: float, n=None) -> jnp.ndarray:
+    """Clipped value loss (PPO2 style), 0.5 * mean of the larger squared error. All [N]; `n`: the
+    divisor, None: N (as in `policy_loss`)."""
     clipped = old_value + jnp.clip(value - old_value, -clip, clip)
-    return 0.5 * jnp.maximum((value - target) ** 2, (clipped - target) ** 2).mean()
+    err = jnp.maximum((value - target) ** 2, (clipped - target) ** 2)
+    return 0.5 * (err.mean() if n is None else err.sum() / n)
 
 
-def masked_mean(x: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
-    """Mean of x over entries where mask is true (0 if none)."""
+def masked_mean(x: jnp.ndarray, mask: jnp.ndarray, n=None) -> jnp.ndarray:
+    """Mean of x over entries where mask is true (0 if none); `n`: the divisor, None: the count."""
     m = mask.astype(jnp.float32)
-    return (x * m).sum() / jnp.maximum(m.sum(), 1.0)
+    return (x * m).sum() / jnp.maximum(m.sum() if n is None else n, 1.0)

@@ -162,6 +162,8 @@ class Buffer(Protocol):
 
     def load(self, stored) -> Observation: ...
 
+    def mask(self, stored) -> jnp.ndarray: ...  # [..., G] the groups that act, without loading
+
 
 @struct.dataclass
 class UnitSource:
@@ -190,6 +192,9 @@ class ImageBuffer:
     def load(self, stored: Observation) -> Observation:
         return stored.replace(local=stored.local.astype(jnp.float32), world=stored.world.astype(jnp.float32))
 
+    def mask(self, stored: Observation) -> jnp.ndarray:
+        return stored.mask
+
 
 @dataclasses.dataclass(frozen=True)
 class UnitBuffer:
@@ -208,6 +213,9 @@ class UnitBuffer:
     def load(self, stored: UnitSource) -> Observation:
         return self.env.observe_arrays(stored.pos, stored.health, stored.shield, stored.groups, self.params,
                                        stored.tick)
+
+    def mask(self, stored: UnitSource) -> jnp.ndarray:
+        return stored.groups.alive  # what `observe` puts in Observation.mask
 
 
 BUFFERS = {"images": ImageBuffer, "units": UnitBuffer}
@@ -234,6 +242,12 @@ class Parts:
     # patch convolutions (kernel = stride) are matrix products and do not suffer, and rolled loops
     # compile faster and hold less memory. So only nets with real convolutions (`paper`) unroll.
     unroll: bool
+    # The device mesh the battles are sharded over, set by `compile_trainer` for 2 or more devices
+    # (and no BatchNorm): each device then takes the gradient of its own shard of a minibatch and
+    # one all-reduce sums them (`sharded_gradient`). None: the compiler partitions the gradient,
+    # which all-reduces the Bi-LSTM's weight gradients inside its scan, once per group and
+    # direction; across processes each all-reduce costs milliseconds (docs/performance.md).
+    mesh: object = None
 
     @property
     def n_battles(self) -> int:
@@ -253,13 +267,14 @@ def forward(parts: Parts, variables: dict, obs: Observation, train: bool):
     return logits, values, stats
 
 
-def policy_mask(parts: Parts, obs: Observation) -> jnp.ndarray:
-    """[N, G] which columns of the policy's log-probabilities are acting agents: the living groups,
-    and with `kmeans_learned` a last column [N, G + 1] for the army's type-weight choice, always
-    acting (`distributions.WithChoice`)."""
+def policy_mask(parts: Parts, obs: Observation | None = None, group_mask=None) -> jnp.ndarray:
+    """[N, G] which columns of the policy's log-probabilities are acting agents: the living groups
+    (`obs.mask`, or `group_mask` [N, G]), and with `kmeans_learned` a last column [N, G + 1] for
+    the army's type-weight choice, always acting (`distributions.WithChoice`)."""
+    mask = obs.mask if group_mask is None else group_mask
     if not parts.env.n_cluster_choices:
-        return obs.mask
-    return jnp.concatenate([obs.mask, jnp.ones(obs.mask.shape[:-1] + (1,), bool)], axis=-1)
+        return mask
+    return jnp.concatenate([mask, jnp.ones(mask.shape[:-1] + (1,), bool)], axis=-1)
 
 
 def variables_of(parts: Parts, params: dict, batch_stats: dict) -> dict:
@@ -327,18 +342,21 @@ def entropy_coefficient(config: TrainConfig, update) -> jnp.ndarray:
     return jnp.float32(config.ent_coef) + frac * jnp.float32(config.ent_coef_final - config.ent_coef)
 
 
-def loss(parts: Parts, params: dict, batch_stats: dict, mb: Batch, key: jax.Array, ent_coef=None):
+def loss(parts: Parts, params: dict, batch_stats: dict, mb: Batch, key: jax.Array, ent_coef=None, norms=None):
     """The PPO loss on one minibatch (its advantages already normalised): (total, LossAux).
-    `ent_coef`: this update's entropy bonus (`entropy_coefficient`); None: `TrainConfig.ent_coef`."""
+    `ent_coef`: this update's entropy bonus (`entropy_coefficient`); None: `TrainConfig.ent_coef`.
+    `norms`: (acting group-samples, samples) of the whole minibatch when `mb` is one device's shard
+    of it (`sharded_gradient`), so that the shards' losses sum to the minibatch's; None: `mb`'s own."""
     cfg = parts.config
     ent_coef = cfg.ent_coef if ent_coef is None else ent_coef
+    n_acting, n_samples = (None, None) if norms is None else norms
     obs = jax.vmap(parts.buffer.load)(mb.source)
     logits, value, new_stats = forward(parts, variables_of(parts, params, batch_stats), obs, train=True)
     log_prob = parts.dist.log_prob(logits, mb.raw_action)
     mask = policy_mask(parts, obs)
-    pl, clip_frac = ppo.policy_loss(log_prob, mb.log_prob, mb.advantage, mask, cfg.clip_eps)
-    vl = ppo.value_loss(value, mb.value, mb.target, cfg.clip_eps)
-    ent = ppo.masked_mean(parts.dist.entropy(logits, key), mask)
+    pl, clip_frac = ppo.policy_loss(log_prob, mb.log_prob, mb.advantage, mask, cfg.clip_eps, n_acting)
+    vl = ppo.value_loss(value, mb.value, mb.target, cfg.clip_eps, n_samples)
+    ent = ppo.masked_mean(parts.dist.entropy(logits, key), mask, n_acting)
     total = pl + cfg.vf_coef * vl - ent_coef * ent
     return total, LossAux(policy_loss=pl, value_loss=vl, entropy=ent, clip_frac=clip_frac, batch_stats=new_stats)
 
@@ -347,9 +365,12 @@ def optimiser_step(parts: Parts, learner: LearnerState, mb: Batch,
                    ent_coef=None) -> tuple[LearnerState, MinibatchStats]:
     """One clipped-gradient Adam step on one minibatch (`ent_coef` as in `loss`)."""
     key, k_ent = jax.random.split(learner.key)
-    mb = mb.replace(advantage=(mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8))
-    grad_fn = jax.value_and_grad(functools.partial(loss, parts), has_aux=True)
-    (_, aux), grads = grad_fn(learner.params, learner.batch_stats, mb, k_ent, ent_coef)
+    if parts.mesh is not None:
+        grads, aux = sharded_gradient(parts, learner.params, mb, k_ent, ent_coef)
+    else:
+        mb = mb.replace(advantage=(mb.advantage - mb.advantage.mean()) / (mb.advantage.std() + 1e-8))
+        grad_fn = jax.value_and_grad(functools.partial(loss, parts), has_aux=True)
+        (_, aux), grads = grad_fn(learner.params, learner.batch_stats, mb, k_ent, ent_coef)
     updates, opt_state = parts.tx.update(grads, learner.opt_state, learner.params)
     new = LearnerState(
         params=optax.apply_updates(learner.params, updates),
@@ -359,6 +380,46 @@ def optimiser_step(parts: Parts, learner: LearnerState, mb: Batch,
     )
     return new, MinibatchStats(policy_loss=aux.policy_loss, value_loss=aux.value_loss, entropy=aux.entropy,
                                clip_frac=aux.clip_frac, grad_norm=optax.tree.norm(grads))
+
+
+def sharded_gradient(parts: Parts, params: dict, mb: Batch, key: jax.Array, ent_coef=None):
+    """`optimiser_step`'s gradient and `LossAux` over a minibatch whose samples are sharded over
+    `parts.mesh` (the battle axis), as `jax.shard_map`: each device normalises its advantages by
+    the whole minibatch's mean and std, takes the gradient of its shard's part of the loss
+    (`loss(norms=)`, the whole minibatch's counts as divisors), and one all-reduce sums the parts.
+
+    The same loss and gradient as the unsharded step, to float rounding. Why: left to the
+    compiler's partitioner, the gradient of the Bi-LSTM's weights is all-reduced inside the
+    LSTM's scan, once per group and direction (8 of the 9 gradient all-reduces of a minibatch step
+    with k = 4, 90 of 91 with 45 groups), and across processes each costs milliseconds. With
+    tanh-Gaussian heads the entropy's sample draws its own bits on each device."""
+    from jax.sharding import PartitionSpec
+
+    from marl_cluster import parallel
+
+    ax = parallel.BATTLE_AXIS
+    psum = functools.partial(jax.lax.psum, axis_name=ax)
+    ent_coef = jnp.float32(parts.config.ent_coef if ent_coef is None else ent_coef)
+
+    def local(params, mb, key, ent_coef):
+        adv = mb.advantage
+        n = psum(jnp.float32(adv.size))
+        mean = psum(adv.sum()) / n
+        std = jnp.sqrt(psum(((adv - mean) ** 2).sum()) / n)
+        mb = mb.replace(advantage=(adv - mean) / (std + 1e-8))
+        acting = policy_mask(parts, group_mask=jax.vmap(parts.buffer.mask)(mb.source))
+        n_acting = psum(acting.sum().astype(jnp.float32))
+        key = jax.random.fold_in(key, jax.lax.axis_index(ax))
+        grad_fn = jax.value_and_grad(functools.partial(loss, parts), has_aux=True)
+        (_, aux), grads = grad_fn(params, {}, mb, key, ent_coef, (n_acting, n))
+        return psum((grads, aux))  # one all-reduce: every shard's part of the gradient and the losses
+
+    by_sample = jax.tree_util.tree_map(lambda _: PartitionSpec(ax), mb)
+    rep_ = PartitionSpec()
+    # check_vma off: the network's scans start from constant carries that become device-varying,
+    # which the check refuses; every output here is a psum, so it is the same on every device
+    return jax.shard_map(local, mesh=parts.mesh, in_specs=(rep_, by_sample, rep_, rep_), out_specs=(rep_, rep_),
+                         check_vma=False)(params, mb, key, ent_coef)
 
 
 def minibatches(parts: Parts, batch: Batch, key: jax.Array) -> Batch:
@@ -544,7 +605,10 @@ def compile_trainer(trainer: Trainer, devices) -> Compiled:
     sharding = jax.tree_util.tree_map(lambda _: replicated, shape)
     sharding = sharding.replace(env_state=jax.tree_util.tree_map(lambda _: by_battle, shape.env_state))
     init = jax.jit(init_all, out_shardings=sharding)
-    update = jax.jit(jax.vmap(trainer.update), in_shardings=(sharding,), out_shardings=(sharding, replicated))
+    one_update = trainer.update
+    if len(devices) > 1 and not trainer.parts.batch_norm:  # each device's gradient, then one all-reduce
+        one_update = functools.partial(update, dataclasses.replace(trainer.parts, mesh=mesh))
+    update_all = jax.jit(jax.vmap(one_update), in_shardings=(sharding,), out_shardings=(sharding, replicated))
     stack = jax.jit(lambda ms: jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *ms), out_shardings=replicated)
 
     def chunk(state: TrainState):
@@ -553,8 +617,8 @@ def compile_trainer(trainer: Trainer, devices) -> Compiled:
         # updates is slow for nets with real convolutions (see `Parts.unroll`). One path for all.
         ms = []
         for _ in range(cfg.updates_per_chunk):
-            state, m = update(state)
+            state, m = update_all(state)
             ms.append(m)
         return state, stack(ms)
 
-    return Compiled(mesh=mesh, state_sharding=sharding, init=init, update=update, chunk=chunk)
+    return Compiled(mesh=mesh, state_sharding=sharding, init=init, update=update_all, chunk=chunk)
