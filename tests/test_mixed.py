@@ -259,3 +259,21 @@ def test_with_choice_adds_one_agent_column():
     np.testing.assert_allclose(np.asarray(ent[:, 2]), -(p * np.log(p)).sum(), rtol=1e-5)
     moves, choice = dist.mode((g_logits, c_logits))
     assert moves.shape == (5, 2, 2) and bool((choice == 3).all())
+
+
+def test_crossfire_is_the_registered_mixed_map():
+    """45 allies (27 Stalkers, 18 Zealots) against 18 Marauders and 42 Marines who charge a point;
+    its reference plan plays through kmeans_features, and kmeans_learned accepts it."""
+    from collections import Counter
+
+    from marl_cluster.control.group_scripted import GROUP_DECOMPOSITIONS, GROUP_POLICIES
+
+    sc = maps.make_scenario("crossfire")
+    na = sc.n_allies
+    assert (na, sc.n_enemies) == (45, 60)
+    assert Counter(sc.composition[:na]) == {"stalker": 27, "zealot": 18}
+    assert Counter(sc.composition[na:]) == {"marauder": 18, "marine": 42}
+    assert float(sc.params.objective[2]) > 0
+    assert "crossfire" in GROUP_POLICIES and GROUP_DECOMPOSITIONS["crossfire"] == "kmeans_features"
+    env = ClusterEnv(EnvConfig(sim=SimConfig(map="crossfire"), decomposition="kmeans_learned"))
+    assert env.n_cluster_choices == len(EnvConfig().learned_type_weights)

@@ -23,12 +23,13 @@ WINNING = [
     ("flat", 4),
     ("hill", 3),
     ("defense", 8),  # whole groups hold the lanes' gaps by share: 8 groups to come close to the split
+    ("crossfire", 2),  # through kmeans_features (GROUP_DECOMPOSITIONS): the Zealots' group and the Stalkers'
 ]
 
 # (map, trivial policy) that must lose: `TRIVIAL_GROUP_POLICIES`, each with its own k
 TRIVIAL = [
     (m, p)
-    for m in ("flat", "hill", "defense")
+    for m in ("flat", "hill", "defense", "crossfire")
     for p in ("stay", "k1_centroid", "all_centroid")
 ]
 
@@ -54,6 +55,15 @@ def test_map_is_not_won_by_a_trivial_group_policy(map_name, policy):
     out = _play(map_name, policy, None)
     assert out["episodes"] == EPISODES and out["unfinished_rate"] == 0.0
     assert out["win_rate"] <= MAX_TRIVIAL_WIN, out
+
+
+@pytest.mark.slow
+def test_crossfire_needs_groups_by_type():
+    """The mixed map's point: its reference plan played on position K-means groups (two mixed halves
+    instead of the Zealots and the Stalkers) loses (0.01 of 1,000 in docs/mixed.md)."""
+    out = evaluation.evaluate_groups("crossfire", EPISODES, 2, "attack_move", seed=0, chunk=EPISODES,
+                                     decomposition="kmeans")
+    assert out["episodes"] == EPISODES and out["win_rate"] <= MAX_TRIVIAL_WIN, out
 
 
 def test_trivial_policies_play_with_their_own_k():

@@ -128,13 +128,43 @@ def defense_groups(groups, battle, scenario: Scenario, action_scale: float) -> j
     return jnp.clip((goal - groups.centers) / action_scale, -1.0, 1.0)
 
 
+def _centroid(pos, mask, fallback):
+    n = mask.sum()
+    return jnp.where(n > 0, (pos * mask[:, None]).sum(0) / jnp.maximum(n, 1), fallback)
+
+
+def crossfire_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:
+    """[G, 2] actions on crossfire, played through `kmeans_features` (groups by type): a group whose
+    living members are mostly melee (the Zealots) attack-moves at the living Marauders (the
+    enemies with a bonus), then at the Marines; every other group (the Stalkers) holds the point
+    while a Marine lives, then goes for the Marauders. The plan is the third map search's
+    (docs/mixed.md)."""
+    na = scenario.n_allies
+    k = groups.centers.shape[0]
+    u = scenario.params.units
+    alive = battle.alive[:na]
+    member = (groups.labels[None, :] == jnp.arange(k)[:, None]) & alive[None, :]  # [G, A]
+    melee_group = (member & (u.range[:na] < 1.0)[None, :]).sum(1) > 0.5 * member.sum(1)
+    epos, ealive = battle.pos[na:], battle.alive[na:]
+    marauders = ealive & (u.bonus[na:] > 0)
+    marines = ealive & ~(u.bonus[na:] > 0)
+    everyone = _centroid(epos, ealive, battle.pos[:na].mean(0))
+    at_marauders, at_marines = _centroid(epos, marauders, everyone), _centroid(epos, marines, everyone)
+    point = jnp.asarray(scenario.params.objective[:2], jnp.float32)
+    stalker_goal = jnp.where(marines.any(), point, at_marauders)
+    melee_goal = jnp.where(marauders.any(), at_marauders, at_marines)
+    goal = jnp.where(melee_group[:, None], melee_goal[None], stalker_goal[None])
+    return jnp.clip((goal - groups.centers) / action_scale, -1.0, 1.0)
+
+
 GROUP_POLICIES = {
     "flat": flat_groups,
     "hill": hill_groups,
     "defense": defense_groups,
+    "crossfire": crossfire_groups,
 }
 # the decomposition a map's own group policy plays through where it is not position K-means
-GROUP_DECOMPOSITIONS: dict[str, str] = {}
+GROUP_DECOMPOSITIONS: dict[str, str] = {"crossfire": "kmeans_features"}
 
 
 def stay_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.ndarray:

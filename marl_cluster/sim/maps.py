@@ -174,6 +174,27 @@ DEFENSE = MapSpec(
     ),
 )
 
+# The mixed map (issue 17): Marauders (bonus against armored, so against Stalkers) charge the
+# point down a path through the allied block while a larger Marine squad converges on it from 25+
+# cells away. The two types have to act at once: the Zealots (light, so the Marauders' bonus is
+# wasted on them) meet the Marauders while the Stalkers take the point before the Marines capture
+# it. Standing, or sending the whole army to either squad, loses the point; a split by place sends
+# two mixed halves (docs/mixed.md, "Crossfire", found by the third search).
+CROSSFIRE = MapSpec(
+    name="crossfire",
+    size=(64.0, 64.0),
+    allies=Block(center=(24.0, 40.0), cols=5),
+    ally_units=(("stalker", 0.6), ("zealot", 0.4)),  # 27 Stalkers, 18 Zealots
+    squads=(
+        Squad(Block(center=(24.0, 60.0), cols=9), Stance.ATTACK_MOVE, (30.0, 18.0), share=0.3, unit="marauder"),
+        Squad(Block(center=(56.0, 40.0), cols=7), Stance.ATTACK_MOVE, (30.0, 18.0), share=0.7, unit="marine"),
+    ),
+    n_enemies=60,  # 18 Marauders, 42 Marines
+    objective=(30.0, 18.0, 4.0),
+    time_limit_s=90.0,
+    description="mixed armies: Marauders charge the point through the allies while Marines converge on it from afar",
+)
+
 SKIRMISH = MapSpec(
     name="skirmish",
     size=(32.0, 32.0),
@@ -185,7 +206,7 @@ SKIRMISH = MapSpec(
     description="a trivial map for smoke tests: 6 allies win by walking to 3 holding enemies",
 )
 
-MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, SKIRMISH)}
+MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, CROSSFIRE, SKIRMISH)}
 
 
 def scaled(spec: MapSpec, s: float) -> MapSpec:
