@@ -214,3 +214,44 @@ def test_processes_given_different_run_directories_fail_clearly_instead_of_hangi
         assert p.returncode == 2, err[-2000:]
         assert "do not share one run directory" in err.strip().splitlines()[-1]
     assert not os.path.exists(tmp_path / "run0" / "checkpoints" / "latest")
+
+
+SHARDED_PROBE = """
+import dataclasses, json, sys
+from marl_cluster import parallel
+parallel.use_host_devices(2)
+import jax, numpy as np
+from marl_cluster.agents import train
+from marl_cluster.env import default_train_config
+out = {}
+for name, m, kw, extra in (("units_buffer", "skirmish", {}, {"buffer": "units"}),
+                           ("kmeans_learned", "crossfire", {"decomposition": "kmeans_learned", "k": 2}, {}),
+                           ("two_seeds", "skirmish", {}, {"n_seeds": 2})):
+    cfg = default_train_config(m, "smoke", n_battles=8, **kw)
+    cfg = dataclasses.replace(cfg, n_steps=4, n_minibatches=2, n_epochs=2, total_steps=96, seed=3, **extra)
+    params = {}
+    for nd in (1, 2):
+        c = train.compile_trainer(train.make_train(cfg), jax.devices()[:nd])
+        s = c.init()
+        for _ in range(2):
+            s, _ = c.update(s)
+        params[nd] = [np.asarray(a) for a in jax.tree_util.tree_leaves(s.params)]
+    out[name] = max(float(np.abs(a - b).max()) for a, b in zip(params[1], params[2]))
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.slow  # three small trainers compiled twice each, in a 2-device process: ~2 min on 2 cores
+def test_the_sharded_gradient_equals_one_device_for_each_path():
+    """`train.sharded_gradient` (2 devices) against the plain gradient (1 device), two updates each:
+    the unit buffer (its mask read without re-rasterising), the learned clustering's extra agent
+    column, and two vmapped seeds. The categorical heads make the loss exact, so only the
+    reduction order differs."""
+    import json
+
+    r = subprocess.run([sys.executable, "-c", SHARDED_PROBE], env=_env(), cwd=ROOT, capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    diffs = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(diffs) == {"units_buffer", "kmeans_learned", "two_seeds"}
+    assert all(d < 1e-5 for d in diffs.values()), diffs
