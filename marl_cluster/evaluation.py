@@ -30,6 +30,22 @@ from marl_cluster.sim.types import LOSS, RUNNING, TIMEOUT, WIN
 
 # what eval.json keeps of each evaluation beside the main one (sampled, best, per seed)
 EVAL_KEYS = ("win_rate", "win_rate_ci95", "loss_rate", "timeout_rate", "mean_return")
+# kept beside them where the policy picks its own clustering (`kmeans_learned`)
+CHOICE_KEY = "type_weight_choices"
+
+
+def _kept(summary: dict) -> dict:
+    """The `EVAL_KEYS` of an evaluation, and its clustering picks where it has them."""
+    return {k: summary[k] for k in EVAL_KEYS + (CHOICE_KEY,) if k in summary}
+
+
+def choice_shares(counts: np.ndarray, weights) -> dict:
+    """{weight: share of the live decisions} from [B, C] counts of each battle's picks among the
+    `weights` (`EnvConfig.learned_type_weights`); every weight listed, the shares summing to 1
+    (all 0 when no battle made a decision)."""
+    total = counts.sum(0)
+    n = max(int(total.sum()), 1)
+    return {f"{w:g}": float(c) / n for w, c in zip(weights, total)}
 
 
 def wilson_interval(wins: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -106,6 +122,8 @@ def make_env_play(env, act: Actor, n_battles: int, record: bool = False, devices
     usual spawn to their end (the time limit at the latest) under `act`: `outcome` [B], `allies_alive`
     [B] and `return` [B] (the task's return, `EnvState.episode_return`, without the approach shaping),
     and with `record` the battles once per decision: `pos` [T+1, B, U, 2] and `hp` [T+1, B, U].
+    Where the actor picks the clustering too (`kmeans_learned`: actions (moves, choice)), also
+    `choice_counts` [B, C]: how often each battle picked each type weight while it was running.
 
     With several `devices` (their count must divide `n_battles`) the battle axis is sharded over
     them and the compiler partitions the program, as the trainer's is; the random bits do not depend
@@ -125,22 +143,30 @@ def make_env_play(env, act: Actor, n_battles: int, record: bool = False, devices
         by_battle = NamedSharding(Mesh(list(devices), (parallel.BATTLE_AXIS,)), PartitionSpec(parallel.BATTLE_AXIS))
         shard = lambda tree: jax.lax.with_sharding_constraint(tree, by_battle)  # noqa: E731
 
+    n_choices = env.n_cluster_choices
+
     def run(variables, key):
         k_reset, key = jax.random.split(key)
         obs, state = shard(reset(jax.random.split(k_reset, n_battles), params))
 
         def body(carry, k):
-            obs, state = carry
+            obs, state, counts = carry
             k_act, k_env = jax.random.split(k)
             actions = act(variables, obs, state, k_act)
+            if n_choices and isinstance(actions, tuple):  # count the picks of battles still running
+                live = (state.battle.outcome == RUNNING).astype(jnp.int32)
+                counts = counts + jax.nn.one_hot(actions[1], n_choices, dtype=jnp.int32) * live[:, None]
             obs, state, _, _, _ = step(jax.random.split(k_env, n_battles), state, actions, params)
             obs, state = shard((obs, state))
             b = state.battle
-            return (obs, state), ((b.pos, b.health + b.shield) if record else None)
+            return (obs, state, counts), ((b.pos, b.health + b.shield) if record else None)
 
-        (_, final), seen = jax.lax.scan(body, (obs, state), jax.random.split(key, n_dec))
+        counts0 = jnp.zeros((n_battles, max(n_choices, 1)), jnp.int32)
+        (_, final, counts), seen = jax.lax.scan(body, (obs, state, counts0), jax.random.split(key, n_dec))
         b = final.battle
         out = {"outcome": b.outcome, "allies_alive": b.alive[:, :na].sum(1), "return": final.episode_return}
+        if n_choices:
+            out["choice_counts"] = counts
         if record:
             b0 = state.battle
             out["pos"] = jnp.concatenate([b0.pos[None], seen[0]])
@@ -351,9 +377,12 @@ def evaluate_policy(trainer, state, cfg, episodes: int, deterministic: bool = Tr
     batch = min(episodes, 500)
     play = _player(trainer, batch, deterministic)
     r = play_in_batches(lambda key: play(variables, key), episodes, batch, _battles_key(cfg, battles))
-    return {"map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": trainer.env.n_groups,
-            "seed_index": seed_index, "actions": trainer.config.deterministic_action if deterministic else "sampled",
-            **summarize(r["outcome"], r["allies_alive"], r["return"])}
+    out = {"map": cfg.env.sim.map, "decomposition": cfg.env.decomposition, "k": trainer.env.n_groups,
+           "seed_index": seed_index, "actions": trainer.config.deterministic_action if deterministic else "sampled",
+           **summarize(r["outcome"], r["allies_alive"], r["return"])}
+    if "choice_counts" in r:  # kmeans_learned: which type weights the policy clustered with
+        out[CHOICE_KEY] = choice_shares(r["choice_counts"], trainer.env.config.learned_type_weights)
+    return out
 
 
 CHECK_BATCH = 100  # battles per call of the stop rule's check: fewer than the 500 of an evaluation, so a
@@ -387,7 +416,7 @@ def mode_and_sampled(trainer, state, cfg, episodes: int, seed_index: int = 0) ->
     out = {}
     for mode, det in (("mode", True), ("sampled", False)):
         e = evaluate_policy(trainer, state, cfg, episodes, det, seed_index)
-        out[mode] = {k: e[k] for k in EVAL_KEYS}
+        out[mode] = _kept(e)
     return out
 
 
@@ -413,7 +442,7 @@ def evaluate_run(trainer, state, cfg, run_dir: str, episodes: int) -> dict:
     # the mode of a briefly trained policy can behave very differently from its samples, so the
     # sampled policy, the behaviour it was trained with, is evaluated too
     sampled = evaluate_policy(trainer, state, cfg, episodes, deterministic=False)
-    summary["sampled"] = {k: sampled[k] for k in EVAL_KEYS}
+    summary["sampled"] = _kept(sampled)
     if jax.process_count() == 1:  # a restore outside the other processes would wait for them
         # PPO can lose a strategy it had found: the best checkpoint (by training win rate) too
         reader = RunCheckpoints(run_dir)
@@ -430,7 +459,7 @@ def evaluate_run(trainer, state, cfg, run_dir: str, episodes: int) -> dict:
         finally:
             reader.close()
     if cfg.n_seeds > 1:  # one seed is not a result: every seed's final policy, from the usual spawn
-        seed0 = {"seed_index": 0, "mode": {k: summary[k] for k in EVAL_KEYS}, "sampled": summary["sampled"]}
+        seed0 = {"seed_index": 0, "mode": _kept(summary), "sampled": summary["sampled"]}
         summary["seeds"] = [seed0] + evaluate_seeds(trainer, state, cfg, episodes, range(1, cfg.n_seeds))
     return summary
 

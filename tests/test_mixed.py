@@ -184,6 +184,10 @@ def test_a_mixed_map_trains_with_feature_kmeans(tiny_env, decomposition):
         variables = {"params": jax.tree_util.tree_map(lambda a: a[0], ts.params)}
         out = evaluation.make_evaluate(trainer, 4)(variables, jax.random.PRNGKey(0))
         assert out["outcome"].shape == (4,)
+        # every battle made at least its first decision, and none more than the episode holds
+        per_battle = np.asarray(out["choice_counts"]).sum(1)
+        assert out["choice_counts"].shape == (4, len(cfg.env.learned_type_weights))
+        assert (per_battle >= 1).all() and (per_battle <= trainer.env.n_decisions).all()
 
 
 # ------------------------------------------------------------------ kmeans_learned (issue 17, item 4)
@@ -221,6 +225,34 @@ def test_kmeans_learned_clusters_with_the_chosen_weight(tiny_env):
     assert all(len(set(types[by_type == g])) == 1 for g in range(2))
     place = np.asarray(by_place.groups.labels)
     assert len(set(place[:3])) == 1 and len(set(place[3:])) == 1 and place[0] != place[3]
+
+
+def test_the_evaluation_counts_the_picks_of_running_battles(tiny_env):
+    """An actor that always picks weight 2 puts every live decision in column 2, and a battle's
+    count stops when it ends: a battle won or lost early counted fewer decisions than the episode
+    holds, one still running at the time limit all of them."""
+    from marl_cluster import evaluation
+    from marl_cluster.control.group_scripted import centroid_groups
+    from marl_cluster.sim.types import LOSS, WIN
+
+    env = _learned_env()
+    attack = evaluation.group_actor(env, centroid_groups)  # every group at the enemies: battles end early
+
+    def act(variables, obs, state, key):  # attack, cluster with learned_type_weights[2]
+        moves = attack(variables, obs, state, key)
+        return moves, jnp.full(moves.shape[:1], 2, jnp.int32)
+
+    out = jax.device_get(evaluation.make_env_play(env, act, 8)(None, jax.random.PRNGKey(1)))
+    counts, outcome = np.asarray(out["choice_counts"]), np.asarray(out["outcome"])
+    assert counts.shape == (8, len(env.config.learned_type_weights))
+    assert (counts[:, [0, 1, 3]] == 0).all() and (counts[:, 2] >= 1).all()
+    ended = (outcome == WIN) | (outcome == LOSS)
+    assert ended.any()
+    assert (counts[ended, 2] < env.n_decisions).all() and (counts[~ended, 2] == env.n_decisions).all()
+    shares = evaluation.choice_shares(counts, env.config.learned_type_weights)
+    assert shares == {"0": 0.0, "3": 0.0, "10": 1.0, "30": 0.0}
+    assert evaluation.choice_shares(np.array([[1, 0, 2, 1], [0, 0, 0, 0]]), (0, 3, 10, 30)) == {
+        "0": 0.25, "3": 0.0, "10": 0.5, "30": 0.25}
 
 
 def test_kmeans_learned_is_validated_before_anything_compiles(tiny_env):
