@@ -3,6 +3,7 @@
     python -m experiments.evaluate hill --policy blob --episodes 1000 --json
     python -m experiments.evaluate hill --policy groups --k 3 --stance attack_move   # through the env
     python -m experiments.evaluate flat --policy all_centroid --episodes 1000 --json
+    python -m experiments.evaluate flat_x2 --policy groups --k 4   # flat scaled by 2: 180 v 180
     python -m experiments.evaluate runs/RUN --deterministic-action mean   # a discrete-head run
 
 `--policy groups` plays the map's hand-written group-level policy (`control.group_scripted`)
@@ -20,7 +21,7 @@ import sys
 
 from marl_cluster import cli, evaluation, runs
 from marl_cluster.config import DECOMPOSITIONS, STANCE_NAMES, EnvConfig
-from marl_cluster.sim.maps import MAPS
+from marl_cluster.sim.maps import MAPS, split_scaled_name
 from marl_cluster.sim.scripted import POLICIES, REFERENCE
 
 ALL_POLICIES = POLICIES + evaluation.GROUP_POLICY_NAMES
@@ -69,8 +70,9 @@ def main(argv: list[str] | None = None) -> int:
         return evaluate_run_dir(ap, args)
     if args.set:
         ap.error("--set is for a run directory (it changes the config the run is played under)")
-    if args.map not in MAPS:
-        ap.error(f"map {args.map!r} is unknown and not a run directory; known maps: {', '.join(sorted(MAPS))}")
+    if split_scaled_name(args.map) is None:
+        ap.error(f"map {args.map!r} is unknown and not a run directory; known maps: {', '.join(sorted(MAPS))} "
+                 "(or MAP_xS, the map scaled by S, e.g. flat_x2)")
     if args.policy not in ALL_POLICIES:
         ap.error(f"--policy {args.policy!r} is unknown; allowed: {', '.join(ALL_POLICIES)}")
     if args.policy in evaluation.GROUP_POLICY_NAMES:

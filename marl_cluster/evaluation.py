@@ -250,8 +250,7 @@ def evaluate_scripted(map_name: str, policy: str, episodes: int, seed: int = 0, 
     from marl_cluster import parallel
     from marl_cluster.sim import maps, rollout, scripted
 
-    if map_name not in maps.MAPS:
-        raise ValueError(f"map {map_name!r} is unknown; known maps: {', '.join(sorted(maps.MAPS))}")
+    maps.get_map(map_name)  # a ValueError listing the maps (MAP_xS, a scaled map, is one)
     controller = scripted.get_controller(policy, map_name)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -295,14 +294,20 @@ GROUP_POLICIES`) and the trivial ones (`TRIVIAL_GROUP_POLICIES`)."""
 def resolve_group_policy(map_name: str, policy: str, k: int | None):
     """(k, policy function) of the group-level policy `policy` (`GROUP_POLICY_NAMES`) on `map_name`:
     'groups' is the map's own with `k` groups (default `EnvConfig.k`); a trivial one has its own k,
-    and a different `k` is refused. A ValueError naming what is allowed."""
+    and a different `k` is refused. On a scaled map (`MAP_xS`) 'groups' is its map's own where that
+    one scales (`group_scripted.SCALABLE_GROUP_POLICIES`). A ValueError naming what is allowed."""
     from marl_cluster.config import EnvConfig
-    from marl_cluster.control.group_scripted import GROUP_POLICIES, TRIVIAL_GROUP_POLICIES
+    from marl_cluster.control.group_scripted import GROUP_POLICIES, SCALABLE_GROUP_POLICIES, TRIVIAL_GROUP_POLICIES
+    from marl_cluster.sim.maps import split_scaled_name
 
     if policy == "groups":
-        if map_name not in GROUP_POLICIES:
+        base, scale = split_scaled_name(map_name) or (map_name, 1.0)
+        if base not in GROUP_POLICIES:
             raise ValueError(f"map {map_name!r} has no group-level policy; maps with one: {sorted(GROUP_POLICIES)}")
-        return (EnvConfig.k if k is None else k), GROUP_POLICIES[map_name]
+        if scale != 1.0 and base not in SCALABLE_GROUP_POLICIES:
+            raise ValueError(f"map {map_name!r}: {base}'s group-level policy walks to fixed waypoints and does not "
+                             f"scale; the scaled maps with one: {', '.join(sorted(SCALABLE_GROUP_POLICIES))}")
+        return (EnvConfig.k if k is None else k), GROUP_POLICIES[base]
     if policy not in TRIVIAL_GROUP_POLICIES:
         raise ValueError(f"group policy {policy!r} is unknown; allowed: {', '.join(GROUP_POLICY_NAMES)}")
     own_k, fn = TRIVIAL_GROUP_POLICIES[policy]
@@ -319,15 +324,15 @@ def evaluate_groups(map_name: str, episodes: int, k: int | None, stance: str, se
     for a trivial one; members following with `stance`); the summary dict. A ValueError for an
     unknown policy, a map without its own, or a bad k, stance or decomposition."""
     from marl_cluster.control.group_scripted import GROUP_DECOMPOSITIONS
-    from marl_cluster.sim.maps import MAPS
+    from marl_cluster.sim.maps import get_map, split_scaled_name
 
-    if map_name not in MAPS:
-        raise ValueError(f"map {map_name!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
+    get_map(map_name)  # a ValueError listing the maps
+    base = split_scaled_name(map_name)[0]  # flat_x2 -> flat
     k, fn = resolve_group_policy(map_name, policy, k)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if decomposition is None:
-        decomposition = GROUP_DECOMPOSITIONS.get(map_name, "kmeans") if policy == "groups" else "kmeans"
+        decomposition = GROUP_DECOMPOSITIONS.get(base, "kmeans") if policy == "groups" else "kmeans"
     env = group_policy_env(map_name, k, stance, decomposition)
     n = min(chunk, episodes)
     play = make_env_play(env, group_actor(env, fn), n, devices=eval_devices(n))

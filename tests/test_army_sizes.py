@@ -86,3 +86,26 @@ def test_maps_scale_with_the_army():
     with pytest.raises(ValueError, match="SimConfig.map_scale must be"):
         SimConfig(map_scale=0.0)
     assert maps.scaled(maps.HILL, 1.0) is maps.HILL
+
+
+def test_scaled_map_names_resolve_to_their_map():
+    from marl_cluster.sim.maps import split_scaled_name
+
+    assert split_scaled_name("flat") == ("flat", 1.0)
+    assert split_scaled_name("flat_x2") == ("flat", 2.0)
+    assert split_scaled_name("hill_x1.41421") == ("hill", 1.41421)
+    assert split_scaled_name("flat_xtwo") is None and split_scaled_name("moon_x2") is None
+
+
+def test_only_flat_group_policy_plays_its_scaled_maps():
+    """flat's group policy scales its walk with the map (issue 18); hill's and defense's walk to
+    fixed waypoints, so on their scaled maps it is refused, by name, before anything compiles."""
+    from marl_cluster import evaluation
+    from marl_cluster.control.group_scripted import flat_groups
+
+    assert evaluation.resolve_group_policy("flat_x2", "groups", 4) == (4, flat_groups)
+    assert evaluation.resolve_group_policy("hill_x2", "all_centroid", None)[0] == 4  # a trivial one scales
+    with pytest.raises(ValueError, match="hill's group-level policy walks to fixed waypoints"):
+        evaluation.resolve_group_policy("hill_x2", "groups", 3)
+    with pytest.raises(ValueError, match="unknown"):
+        evaluation.evaluate_groups("flat_xtwo", 10, 4, "attack_move")

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from marl_cluster.sim.maps import DEFENSE_EXITS, DEFENSE_WAIT_S, DEFENSE_WALL_Y, Scenario
+from marl_cluster.sim.maps import DEFENSE_EXITS, DEFENSE_WAIT_S, DEFENSE_WALL_Y, FLAT, Scenario
 from marl_cluster.sim.scripted import hill_lanes
 
 
@@ -66,8 +66,12 @@ def flat_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.
     order of angle, so its first half) while more than two of it live, then for the centroid of
     whatever is left. k >= 3 wins; with k = 1 it loses (the one group's target is at most
     `action_scale` from its centre, which the members that stop to fight hold back).
+
+    On flat scaled by s (`flat_xS`, issue 18) the walk to the corner is s times as long, and so is
+    the time spent on it; the corner stays 2 cells in from the edges.
     """
     na, ne = scenario.n_allies, scenario.n_enemies
+    scale = scenario.params.size[0] / FLAT.size[0]
     cen = groups.centers
     epos, ealive = battle.pos[na:], battle.alive[na:]
 
@@ -76,7 +80,7 @@ def flat_groups(groups, battle, scenario: Scenario, action_scale: float) -> jnp.
 
     wing = ealive & (jnp.arange(ne) < ne // 2)
     fight = jnp.where(wing.sum() > 2, centroid(wing), centroid(ealive))
-    early = battle.tick * scenario.params.dt < FLAT_STAGE_S
+    early = battle.tick * scenario.params.dt < FLAT_STAGE_S * scale
     goal = jnp.where(early, jnp.asarray(FLAT_STAGE, jnp.float32), fight)
     return jnp.clip((goal[None, :] - cen) / action_scale, -1.0, 1.0)
 
@@ -163,6 +167,9 @@ GROUP_POLICIES = {
     "defense": defense_groups,
     "crossfire": crossfire_groups,
 }
+# the maps whose own group policy also plays their scaled versions (`MAP_xS`): the others walk to
+# fixed waypoints, which a scaled map moves
+SCALABLE_GROUP_POLICIES = frozenset({"flat"})
 # the decomposition a map's own group policy plays through where it is not position K-means
 GROUP_DECOMPOSITIONS: dict[str, str] = {"crossfire": "kmeans_features"}
 

@@ -251,20 +251,30 @@ def scaled(spec: MapSpec, s: float) -> MapSpec:
     )
 
 
-def get_map(name: str) -> MapSpec:
-    """The registered map called `name`, or a ValueError listing the known maps. A name
-    `MAP_xS` (what `scaled` calls its maps, e.g. `flat_x2`) is that map scaled by S."""
-    if name not in MAPS and "_x" in name:
+def split_scaled_name(name: str) -> tuple[str, float] | None:
+    """(registered map, scale) of a map name: (`name`, 1.0) for a registered map, (MAP, S) for
+    `MAP_xS` (what `scaled` calls its maps, e.g. `flat_x2` -> ('flat', 2.0)), None otherwise."""
+    if name in MAPS:
+        return name, 1.0
+    if "_x" in name:
         base, _, factor = name.rpartition("_x")
         try:
             s = float(factor)
         except ValueError:
-            s = None
-        if base in MAPS and s is not None:
-            return scaled(MAPS[base], s)
-    if name not in MAPS:
+            return None
+        if base in MAPS:
+            return base, s
+    return None
+
+
+def get_map(name: str) -> MapSpec:
+    """The registered map called `name`, or a ValueError listing the known maps. A name
+    `MAP_xS` (what `scaled` calls its maps, e.g. `flat_x2`) is that map scaled by S."""
+    found = split_scaled_name(name)
+    if found is None:
         raise ValueError(f"map {name!r} is unknown; known maps: {sorted(MAPS)} (or MAP_xS, the map scaled by S)")
-    return MAPS[name]
+    base, s = found
+    return MAPS[base] if name == base else scaled(MAPS[base], s)
 
 
 # --------------------------------------------------------------------------------------- scenario
