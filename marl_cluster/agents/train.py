@@ -382,6 +382,25 @@ def optimiser_step(parts: Parts, learner: LearnerState, mb: Batch,
                                clip_frac=aux.clip_frac, grad_norm=optax.tree.norm(grads))
 
 
+def psum_flat(tree, axis_name: str | None = None):
+    """`lax.psum` of a pytree as one flat float32 vector, unpacked into the tree's shapes and dtypes.
+
+    Why: XLA's CPU collectives across processes (gloo) run a tuple all-reduce as one gloo call per
+    array, each a few milliseconds whatever its size. The gradient of the `fast` network is 46
+    arrays, so a psum of the tree cost about 0.2 s per minibatch step over two processes, half of
+    each update (docs/performance.md); one vector is one call."""
+    from marl_cluster import parallel
+
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    flat = jax.lax.psum(jnp.concatenate([jnp.ravel(x).astype(jnp.float32) for x in leaves]),
+                        axis_name or parallel.BATTLE_AXIS)
+    out, at = [], 0
+    for x in leaves:
+        out.append(flat[at:at + x.size].reshape(x.shape).astype(x.dtype))
+        at += x.size
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
 def sharded_gradient(parts: Parts, params: dict, mb: Batch, key: jax.Array, ent_coef=None):
     """`optimiser_step`'s gradient and `LossAux` over a minibatch whose samples are sharded over
     `parts.mesh` (the battle axis), as `jax.shard_map`: each device normalises its advantages by
@@ -403,16 +422,15 @@ def sharded_gradient(parts: Parts, params: dict, mb: Batch, key: jax.Array, ent_
 
     def local(params, mb, key, ent_coef):
         adv = mb.advantage
-        n = psum(jnp.float32(adv.size))
-        mean = psum(adv.sum()) / n
+        acting = policy_mask(parts, group_mask=jax.vmap(parts.buffer.mask)(mb.source))
+        n, total, n_acting = psum(jnp.stack([jnp.float32(adv.size), adv.sum(), acting.sum().astype(jnp.float32)]))
+        mean = total / n
         std = jnp.sqrt(psum(((adv - mean) ** 2).sum()) / n)
         mb = mb.replace(advantage=(adv - mean) / (std + 1e-8))
-        acting = policy_mask(parts, group_mask=jax.vmap(parts.buffer.mask)(mb.source))
-        n_acting = psum(acting.sum().astype(jnp.float32))
         key = jax.random.fold_in(key, jax.lax.axis_index(ax))
         grad_fn = jax.value_and_grad(functools.partial(loss, parts), has_aux=True)
         (_, aux), grads = grad_fn(params, {}, mb, key, ent_coef, (n_acting, n))
-        return psum((grads, aux))  # one all-reduce: every shard's part of the gradient and the losses
+        return psum_flat((grads, aux))  # one all-reduce: every shard's part of the gradient and the losses
 
     by_sample = jax.tree_util.tree_map(lambda _: PartitionSpec(ax), mb)
     rep_ = PartitionSpec()
