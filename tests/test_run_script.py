@@ -32,7 +32,7 @@ def chain(tmp_path, *args):
 def test_the_issue14_chain_on_a_tiny_budget(tmp_path):
     keep = tmp_path / "keep"
     (keep / "tune_hill").mkdir(parents=True)
-    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"picks": {
+    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"trials_finished": 6, "trials_asked": 6, "picks": {
         "kmeans": {"lr": 0.001, "ent_coef": 0.003}, "independent": {"lr": 0.0003, "ent_coef": 0.01}}}))
     out = chain(tmp_path, "compare", "skirmish", "kmeans_k2")
     runs = ["kmeans_k2_s0", "kmeans_k2_s1", "independent_s0"]
@@ -55,3 +55,18 @@ def test_the_issue14_chain_on_a_tiny_budget(tmp_path):
     subprocess.run(["rm", "-rf", str(tmp_path / "runs")], check=True)  # a new machine: only the kept files
     again = chain(tmp_path, "compare", "skirmish", "kmeans_k2")
     assert again.count("finished earlier") == 3 and not re.search(r"\d\d:\d\d training", again)
+
+
+def test_an_unfinished_grid_gives_no_pick(tmp_path):
+    """Picks from half a grid are not the grid's picks: the chain refuses before it trains anything."""
+    keep = tmp_path / "keep"
+    (keep / "tune_hill").mkdir(parents=True)
+    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"trials_finished": 3, "trials_asked": 6, "picks": {
+        "kmeans": {"lr": 0.0003, "ent_coef": 0.001}, "independent": {"lr": 0.0003, "ent_coef": 0.001}}}))
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), KEEP=str(keep), SEEDS="0", IND_SEEDS="0",
+               PATH=os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
+    p = subprocess.run(["sh", SCRIPT, "compare", "skirmish", "kmeans_k2"], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode != 0
+    assert "3 of 6 trials finished" in p.stderr and "finish step 1" in p.stderr
+    assert not (tmp_path / "runs" / "skirmish").exists()

@@ -33,10 +33,11 @@ restore() { if [ -d "$KEEP/$1" ]; then python -m experiments.archive "$KEEP/$1" 
 pick() {  # the --set flags of a decomposition's pick in the hill grid
   python - "$KEEP/tune_hill/tune.json" "$1" <<'PY'
 import json, sys
-picks = json.load(open(sys.argv[1]))["picks"]
-if sys.argv[2] not in picks:
-    sys.exit(f"{sys.argv[1]} has no pick for {sys.argv[2]}: finish step 1 (tune_hill) first")
-p = picks[sys.argv[2]]
+grid = json.load(open(sys.argv[1]))
+if grid["trials_finished"] < grid["trials_asked"] or sys.argv[2] not in grid["picks"]:
+    sys.exit(f"{sys.argv[1]}: {grid['trials_finished']} of {grid['trials_asked']} trials finished, "
+             f"so no final pick for {sys.argv[2]}: finish step 1 (tune_hill) first")
+p = grid["picks"][sys.argv[2]]
 print(f"--set lr={p['lr']} --set ent_coef={p['ent_coef']}")
 PY
 }
@@ -64,13 +65,13 @@ PY
 comparison() {  # MAP CLUSTERED...: the clustered seeds, then the independent agent, then the page
   map=$1; shift
   restore "$map"
-  km=$(pick kmeans); ind=$(pick independent)
+  km=$(pick kmeans)  # the independent agent's pick is read only when its turn comes
   for cfg in "$@"; do
     dec=${cfg%_k*}; k=${cfg##*_k}
     for s in $SEEDS; do one "$map" "$cfg" "$s" --decomposition "$dec" --k "$k" $km; done
   done
   python -m experiments.compare "$KEEP/$map" --out "$KEEP/$map/compare"
-  budget=$(ind_budget "$map")
+  budget=$(ind_budget "$map"); ind=$(pick independent)
   for s in $IND_SEEDS; do
     one "$map" independent "$s" --decomposition independent --total-steps "$IND_MAX_DECISIONS" \
       --max-episodes "$budget" $ind
