@@ -15,16 +15,30 @@ COLUMNS = [
 ]
 
 
-def chunk_rows(metrics, update: int, env_steps: int, wall_s: float, steps_per_s: float) -> list[dict]:
+def choice_columns(type_weights) -> list[str]:
+    """The metrics.csv columns of a run whose policy picks its clustering's type weight
+    (`kmeans_learned`, `EnvConfig.learned_type_weights`): one per weight, e.g. `type_weight_2.5`;
+    none for `()`. Named as eval.json's `type_weight_choices` keys are."""
+    return [f"type_weight_{w:g}" for w in type_weights]
+
+
+def chunk_rows(metrics, update: int, env_steps: int, wall_s: float, steps_per_s: float,
+               type_weights=()) -> list[dict]:
     """One row per seed from a chunk's `UpdateMetrics` with leaves [S, M] (seeds, updates).
 
     Rates and means are over the episodes that ended during the chunk (with thousands of battles
-    that is well over the paper's window of 100 episodes)."""
+    that is well over the paper's window of 100 episodes). With `type_weights` (the run's
+    `learned_type_weights`, kmeans_learned) each row also holds the share of the chunk's decisions
+    that picked each weight (`choice_columns`)."""
     m = {k: np.asarray(v) for k, v in metrics.__dict__.items()}
+    picks = choice_columns(type_weights)
+    if picks and m["choices"].shape[-1] != len(picks):
+        raise ValueError(f"{len(picks)} type weights given for metrics that count {m['choices'].shape[-1]} choices")
     rows = []
     for s in range(m["episodes"].shape[0]):
         eps = float(m["episodes"][s].sum())
         n = max(eps, 1.0)
+        counts = m["choices"][s].sum(0) if picks else np.zeros(0)
         rows.append({
             "seed": s,
             "update": update,
@@ -39,6 +53,7 @@ def chunk_rows(metrics, update: int, env_steps: int, wall_s: float, steps_per_s:
             "mean_length": float(m["length_sum"][s].sum()) / n if eps else float("nan"),
             **{k: float(m[k][s].mean()) for k in
                ("mean_reward", "policy_loss", "value_loss", "entropy", "clip_frac", "grad_norm")},
+            **{c: float(v) / max(float(counts.sum()), 1.0) for c, v in zip(picks, counts)},
         })
     return rows
 
@@ -123,10 +138,15 @@ class MetricsCSV:
             with open(path, "w", newline="") as f:
                 csv.DictWriter(f, self.columns).writeheader()
             return
-        read_csv(path, self.columns)  # a ValueError naming the file and line if it is garbled
+        # a ValueError naming the file and line if it is garbled; a file from before the choice
+        # columns existed goes on with its own header (the new columns are not in its old rows)
+        read_csv(path, COLUMNS if self.columns[:len(COLUMNS)] == COLUMNS else self.columns)
         with open(path, newline="") as f:
+            reader = csv.DictReader(f)
             # the rows as written, so that a resumed run's file is the uninterrupted one's
-            kept = [r for r in csv.DictReader(f) if float(r["update"]) <= resume_update]
+            kept = [r for r in reader if float(r["update"]) <= resume_update]
+            if set(reader.fieldnames or ()) < set(self.columns) and self.columns[:len(COLUMNS)] == COLUMNS:
+                self.columns = list(reader.fieldnames)
         tmp = path + ".tmp"
         with open(tmp, "w", newline="") as f:
             w = csv.DictWriter(f, self.columns)
@@ -136,7 +156,7 @@ class MetricsCSV:
 
     def write(self, rows: list[dict]) -> None:
         with open(self.path, "a", newline="") as f:
-            csv.DictWriter(f, self.columns).writerows(rows)
+            csv.DictWriter(f, self.columns, extrasaction="ignore").writerows(rows)
             f.flush()
             os.fsync(f.fileno())
 
@@ -187,7 +207,7 @@ class TensorBoard:
         for r in rows:
             if r["seed"] != 0:
                 continue
-            for k in COLUMNS[4:]:
+            for k in COLUMNS[4:] + [c for c in r if c.startswith("type_weight_")]:
                 if np.isfinite(r[k]):
                     self.writer.add_scalar(f"train/{k}", r[k], int(r["env_steps"]))
         self.writer.flush()

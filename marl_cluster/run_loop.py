@@ -147,8 +147,11 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
         except (FileNotFoundError, RuntimeError, ValueError) as e:
             return cli.fail(e)
     checking_modes = opts.mode_check_every is not None and jax.process_count() == 1
+    # kmeans_learned: metrics.csv also says how often each type weight was picked
+    type_weights = cfg.env.learned_type_weights if trainer.env.n_cluster_choices else ()
     if primary:
-        csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if opts.resume else None)
+        csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if opts.resume else None,
+                                 metrics.COLUMNS + metrics.choice_columns(type_weights))
         tb = metrics.TensorBoard(os.path.join(out, "tb"))
         if checking_modes:
             mode_csv = metrics.MetricsCSV(os.path.join(out, "mode_checks.csv"), start_update if opts.resume else None,
@@ -186,7 +189,8 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
         state = new_state
         update = (c + 1) * per_chunk
         sps = steps_per_chunk * cfg.n_seeds / (time.perf_counter() - tc)
-        rows = metrics.chunk_rows(m, update, update * cfg.steps_per_update, time.perf_counter() - t0, sps)
+        rows = metrics.chunk_rows(m, update, update * cfg.steps_per_update, time.perf_counter() - t0, sps,
+                                  type_weights)
         window.add(rows)
         _count_episodes(episodes, rows)
         mean_win = window.mean()

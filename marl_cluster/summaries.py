@@ -130,7 +130,8 @@ def write_outputs(out: str, configs: list[dict], scripted: dict | None, map_name
     if not summary:
         return []
     with open(os.path.join(out, "curves.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, ["config", "decomposition", "k", *metrics.COLUMNS])
+        # (a kmeans_learned run's type-weight columns stay in its own metrics.csv)
+        w = csv.DictWriter(f, ["config", "decomposition", "k", *metrics.COLUMNS], extrasaction="ignore")
         w.writeheader()
         w.writerows(all_rows)
     with open(os.path.join(out, "summary.csv"), "w", newline="") as f:

@@ -109,6 +109,26 @@ def test_a_good_metrics_csv_resumes_as_written(tmp_path):
     assert [r["update"] for r in got] == [2, 4] and all(r["win_rate"] != r["win_rate"] for r in got)
 
 
+def test_the_type_weight_columns_resume_and_an_older_file_keeps_its_own(tmp_path):
+    """A kmeans_learned run's metrics.csv has a share column per type weight; resumed, it keeps
+    them. A file written before those columns existed resumes under its own header."""
+    cols = metrics.COLUMNS + metrics.choice_columns((0.0, 2.5))
+    assert cols[-2:] == ["type_weight_0", "type_weight_2.5"]
+    row = dict.fromkeys(cols, 0) | {"type_weight_2.5": 1.0}
+    path = tmp_path / "metrics.csv"
+    metrics.MetricsCSV(str(path), columns=cols).write([row | {"update": u} for u in (2, 4)])
+    m = metrics.MetricsCSV(str(path), resume_update=2, columns=cols)
+    m.write([row | {"update": 4}])
+    got = metrics.read_csv(str(path))
+    assert [(r["update"], r["type_weight_2.5"]) for r in got] == [(2, 1.0), (4, 1.0)]
+    old = tmp_path / "old.csv"
+    metrics.MetricsCSV(str(old)).write([dict.fromkeys(metrics.COLUMNS, 0) | {"update": u} for u in (2, 4)])
+    m = metrics.MetricsCSV(str(old), resume_update=2, columns=cols)
+    m.write([row | {"update": 4}])
+    assert old.read_text().splitlines()[0] == ",".join(metrics.COLUMNS)
+    assert [r["update"] for r in metrics.read_csv(str(old))] == [2, 4]
+
+
 def fake_sweep(d, metrics_text: str, sweep_json: str | None = None):
     """A sweep directory on skirmish whose one configuration, kmeans_k2, finished (sweep_run.json)
     with `metrics_text` as its metrics.csv."""

@@ -164,7 +164,7 @@ def test_a_mixed_map_trains_with_feature_kmeans(tiny_env, decomposition):
     """Two smoke-sized updates on the tiny mixed map: the network takes the type channels, the
     update runs and its parameters stay finite. With `kmeans_learned` the choice head learns
     (its gradient is not zero) and the trained policy plays through the evaluation path."""
-    from marl_cluster import evaluation
+    from marl_cluster import evaluation, metrics
     from marl_cluster.agents import train
     from marl_cluster.env import default_train_config
 
@@ -175,6 +175,16 @@ def test_a_mixed_map_trains_with_feature_kmeans(tiny_env, decomposition):
     ts0 = compiled.init()
     ts, m = compiled.chunk(ts0)
     assert int(ts.update[0]) == 2 and bool(m.params_finite.all())
+    # the picks of every decision in every update's rollout (T x B of them), and the rows' shares
+    n_choices = len(cfg.env.learned_type_weights) if decomposition == "kmeans_learned" else 0
+    assert m.choices.shape == (1, 2, n_choices)
+    weights = cfg.env.learned_type_weights if n_choices else ()
+    rows = metrics.chunk_rows(m, 2, 64, 1.0, 1.0, weights)
+    if n_choices:
+        assert (np.asarray(m.choices).sum(-1) == cfg.n_steps * 8).all()
+        shares = [rows[0][c] for c in metrics.choice_columns(weights)]
+        np.testing.assert_allclose(shares, np.asarray(m.choices[0]).sum(0) / (2 * cfg.n_steps * 8))
+    assert not [c for c in rows[0] if c.startswith("type_weight_")] or n_choices
     kernels = [x for x in jax.tree_util.tree_leaves(ts.params) if x.ndim == 5]  # [seeds, p, p, C_in, C_out]
     assert kernels and kernels[0].shape[3] == 2 + 4  # Ta local + (Ta + Te) world channels
     assert ("choice" in ts.params) == (decomposition == "kmeans_learned")

@@ -146,6 +146,9 @@ class UpdateMetrics:
     clip_frac: jnp.ndarray
     grad_norm: jnp.ndarray
     params_finite: jnp.ndarray  # [] bool: no NaN/inf in the parameters after the update
+    # [C] int32: the rollout's decisions that picked each of `EnvConfig.learned_type_weights`
+    # (kmeans_learned; C = 0 for every other decomposition)
+    choices: jnp.ndarray
 
 
 # ---------------------------------------------------------------------------------------- buffer
@@ -482,6 +485,11 @@ def update(parts: Parts, state: TrainState) -> tuple[TrainState, UpdateMetrics]:
     stats = jax.tree_util.tree_map(jnp.mean, stats)
     info, done = ro.traj.info, ro.traj.done
     finite = jnp.all(jnp.stack([jnp.isfinite(x).all() for x in jax.tree_util.tree_leaves(learner.params)]))
+    n_choices = parts.env.n_cluster_choices
+    if n_choices:  # every decision of the rollout is a running battle's (finished ones reset at once)
+        choices = jax.nn.one_hot(ro.traj.raw_action[1], n_choices, dtype=jnp.int32).sum((0, 1))
+    else:
+        choices = jnp.zeros((0,), jnp.int32)
     metrics = UpdateMetrics(
         episodes=done.sum(),
         wins=info.win.sum(),
@@ -496,6 +504,7 @@ def update(parts: Parts, state: TrainState) -> tuple[TrainState, UpdateMetrics]:
         clip_frac=stats.clip_frac,
         grad_norm=stats.grad_norm,
         params_finite=finite,
+        choices=choices,
     )
     new = TrainState(params=learner.params, batch_stats=learner.batch_stats, opt_state=learner.opt_state,
                      env_state=ro.carry.env_state, key=learner.key, update=state.update + 1)
