@@ -152,6 +152,22 @@ def markdown(rows: list[dict], picks: dict[str, dict]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
+def finished_by_decomposition(rows: list[dict]) -> dict[str, int]:
+    """{decomposition: trials that have its row}."""
+    out: dict[str, set] = {}
+    for r in rows:
+        out.setdefault(r["decomposition"], set()).add(r["trial"])
+    return {d: len(t) for d, t in sorted(out.items())}
+
+
+def completeness(result: dict) -> str:
+    """The line under the table that says which picks are final (every trial in) and which are not."""
+    asked = result["trials_asked"]
+    parts = [f"{d} {n} of {asked}" + ("" if n == asked else " (its pick is not final)")
+             for d, n in result["trials_finished_by_decomposition"].items()]
+    return "\nTrials finished: " + "; ".join(parts) + ".\n" if parts else ""
+
+
 def report(args) -> dict:
     rows = read_trials(args.out, args.lrs, args.ent_coefs)
     picks = pick(rows)
@@ -159,12 +175,14 @@ def report(args) -> dict:
         "map": args.map, "lrs": list(args.lrs), "ent_coefs": list(args.ent_coefs), "k": args.k,
         "seeds": args.seeds, "total_steps": args.total_steps,
         "trials_finished": len({r["trial"] for r in rows}), "trials_asked": len(args.lrs) * len(args.ent_coefs),
+        # a trial's sweep runs K-means first: its summary can hold one decomposition's row only
+        "trials_finished_by_decomposition": finished_by_decomposition(rows),
         "rows": rows, "picks": {d: {"lr": r["lr"], "ent_coef": r["ent_coef"]} for d, r in picks.items()},
     }
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "tune.json"), "w") as fh:
         json.dump(result, fh, indent=1, allow_nan=True)
-    text = markdown(rows, picks)
+    text = markdown(rows, picks) + completeness(result)
     with open(os.path.join(args.out, "tune.md"), "w") as fh:
         fh.write(text)
     return {"result": result, "text": text}

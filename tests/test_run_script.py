@@ -32,8 +32,9 @@ def chain(tmp_path, *args):
 def test_the_issue14_chain_on_a_tiny_budget(tmp_path):
     keep = tmp_path / "keep"
     (keep / "tune_hill").mkdir(parents=True)
-    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"trials_finished": 6, "trials_asked": 6, "picks": {
-        "kmeans": {"lr": 0.001, "ent_coef": 0.003}, "independent": {"lr": 0.0003, "ent_coef": 0.01}}}))
+    rows = [{"trial": "a", "decomposition": d} for d in ("kmeans", "independent")]
+    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"trials_finished": 1, "trials_asked": 1, "rows": rows,
+        "picks": {"kmeans": {"lr": 0.001, "ent_coef": 0.003}, "independent": {"lr": 0.0003, "ent_coef": 0.01}}}))
     out = chain(tmp_path, "compare", "skirmish", "kmeans_k2")
     runs = ["kmeans_k2_s0", "kmeans_k2_s1", "independent_s0"]
     for name in runs:
@@ -58,15 +59,18 @@ def test_the_issue14_chain_on_a_tiny_budget(tmp_path):
 
 
 def test_an_unfinished_grid_gives_no_pick(tmp_path):
-    """Picks from half a grid are not the grid's picks: the chain refuses before it trains anything."""
+    """Picks from half a grid are not the grid's picks: the chain refuses before it trains anything.
+    (A trial whose K-means half finished counts for K-means only.)"""
     keep = tmp_path / "keep"
     (keep / "tune_hill").mkdir(parents=True)
-    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"trials_finished": 3, "trials_asked": 6, "picks": {
-        "kmeans": {"lr": 0.0003, "ent_coef": 0.001}, "independent": {"lr": 0.0003, "ent_coef": 0.001}}}))
+    rows = [{"trial": t, "decomposition": "kmeans"} for t in "abc"] + [{"trial": "a", "decomposition": "independent"}]
+    picks = {"kmeans": {"lr": 0.0003, "ent_coef": 0.001}, "independent": {"lr": 0.0003, "ent_coef": 0.001}}
+    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"trials_finished": 6, "trials_asked": 6, "rows": rows,
+                                                             "picks": picks}))
     env = dict(os.environ, RUNS=str(tmp_path / "runs"), KEEP=str(keep), SEEDS="0", IND_SEEDS="0",
                PATH=os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
     p = subprocess.run(["sh", SCRIPT, "compare", "skirmish", "kmeans_k2"], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=300)
     assert p.returncode != 0
-    assert "3 of 6 trials finished" in p.stderr and "finish step 1" in p.stderr
+    assert "3 of 6 trials finished for kmeans" in p.stderr and "finish step 1" in p.stderr
     assert not (tmp_path / "runs" / "skirmish").exists()

@@ -86,7 +86,7 @@ def test_results_md_takes_the_grid_and_a_comparison(tmp_path, capsys):
     assert report.main(["--tune", grid, "--compare", str(cmp_dir), "--out", str(docs), "--claims",
                         str(tmp_path / "none.md")]) == 0
     text = (docs / "results.md").read_text()
-    assert "### Tuning on hill (tune_hill)" in text and "2 of 2 settings finished" in text
+    assert "### Tuning on hill (tune_hill)" in text and "settings finished: independent 2 of 2, kmeans 2 of 2" in text
     assert "Picks: kmeans: lr 0.001, entropy coefficient 0.001; independent: lr 0.0003" in text
     assert "python -m experiments.tune hill --lrs 0.0003 0.001 --ent-coefs 0.001 --k 4 --seeds 2" in text
     assert text.count("**yes**") == 2 and "[`tune_hill_tune.json`](results/tune_hill_tune.json)" in text
@@ -133,3 +133,20 @@ def test_one_tiny_trial_end_to_end(tmp_path):
     # the same command again finds the trial finished and only rewrites the table
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0 and "finished earlier, skipped" in p.stderr
+
+
+def test_a_trial_with_only_kmeans_half_leaves_the_independent_pick_open(tmp_path, capsys):
+    """A trial's sweep trains K-means first, so its summary can hold K-means' row alone: the report
+    counts the trials per decomposition and says which pick is not final."""
+    out = str(tmp_path / "grid")
+    _grid(out)
+    path = os.path.join(out, tune.trial_name(1e-3, 0.001), "summary.csv")
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["decomposition"] == "kmeans"]
+    _write_summary(path, rows)
+    capsys.readouterr()
+    assert tune.main(["hill", "--out", out, "--lrs", "3e-4", "1e-3", "--ent-coefs", "0.001", "--report-only"]) == 0
+    text = capsys.readouterr().out
+    result = json.load(open(os.path.join(out, "tune.json")))
+    assert result["trials_finished_by_decomposition"] == {"independent": 1, "kmeans": 2}
+    assert "Trials finished: independent 1 of 2 (its pick is not final); kmeans 2 of 2." in text

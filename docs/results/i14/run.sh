@@ -34,9 +34,10 @@ pick() {  # the --set flags of a decomposition's pick in the hill grid
   python - "$KEEP/tune_hill/tune.json" "$1" <<'PY'
 import json, sys
 grid = json.load(open(sys.argv[1]))
-if grid["trials_finished"] < grid["trials_asked"] or sys.argv[2] not in grid["picks"]:
-    sys.exit(f"{sys.argv[1]}: {grid['trials_finished']} of {grid['trials_asked']} trials finished, "
-             f"so no final pick for {sys.argv[2]}: finish step 1 (tune_hill) first")
+done = len({r["trial"] for r in grid["rows"] if r["decomposition"] == sys.argv[2]})
+if done < grid["trials_asked"] or sys.argv[2] not in grid["picks"]:
+    sys.exit(f"{sys.argv[1]}: {done} of {grid['trials_asked']} trials finished for {sys.argv[2]}, "
+             f"so its pick is not final: finish step 1 (tune_hill) first")
 p = grid["picks"][sys.argv[2]]
 print(f"--set lr={p['lr']} --set ent_coef={p['ent_coef']}")
 PY
