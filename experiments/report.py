@@ -298,14 +298,6 @@ def tune_section(tune_dir: str, out: str, results_dir: str) -> str:
            f"--ent-coefs {' '.join(f'{v:g}' for v in d['ent_coefs'])} --k {d['k']} --seeds {d['seeds']} "
            f"--total-steps {d['total_steps']} --out {os.path.join('/work/runs', name)}")
     rows = d.get("rows", [])
-    def _finished(d):  # per decomposition where tune.json says (a trial can hold K-means' half only)
-        by = d.get("trials_finished_by_decomposition")
-        if not by:
-            return f"{d['trials_finished']} of {d['trials_asked']} settings finished"
-        return "settings finished: " + ", ".join(
-            f"{dec} {n} of {d['trials_asked']}" + ("" if n == d["trials_asked"] else " (pick not final)")
-            for dec, n in by.items())
-
     picks = {dec: next((r for r in rows if r["decomposition"] == dec and r["lr"] == p["lr"]
                         and r["ent_coef"] == p["ent_coef"]), None) for dec, p in d["picks"].items()}
     links = _place(tune_dir, ("tune.json", "tune.md"), name, out, results_dir)
@@ -316,7 +308,7 @@ def tune_section(tune_dir: str, out: str, results_dir: str) -> str:
         "",
         f"`{cmd}`",
         "",
-        f"{_finished(d)}; {d['seeds']} seeds each, "
+        f"Trials finished: {tune.finished_text(d) or 'none'}; {d['seeds']} seeds each, "
         f"{d['total_steps']:,} decisions a seed. The pick per decomposition is the setting with the best "
         "mean evaluation win rate by the mode, ties to fewer median episodes to 80 %. Picks: " + picked + ".",
         "",

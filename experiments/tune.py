@@ -160,12 +160,18 @@ def finished_by_decomposition(rows: list[dict]) -> dict[str, int]:
     return {d: len(t) for d, t in sorted(out.items())}
 
 
-def completeness(result: dict) -> str:
-    """The line under the table that says which picks are final (every trial in) and which are not."""
+def finished_text(result: dict) -> str:
+    """Which picks of a `tune.json` are final (every trial in) and which are not, e.g.
+    "independent 4 of 6 (its pick is not final); kmeans 6 of 6"; counted from its rows."""
     asked = result["trials_asked"]
-    parts = [f"{d} {n} of {asked}" + ("" if n == asked else " (its pick is not final)")
-             for d, n in result["trials_finished_by_decomposition"].items()]
-    return "\nTrials finished: " + "; ".join(parts) + ".\n" if parts else ""
+    return "; ".join(f"{d} {n} of {asked}" + ("" if n == asked else " (its pick is not final)")
+                     for d, n in finished_by_decomposition(result.get("rows", [])).items())
+
+
+def completeness(result: dict) -> str:
+    """The line under the table: `finished_text`."""
+    text = finished_text(result)
+    return "\nTrials finished: " + text + ".\n" if text else ""
 
 
 def report(args) -> dict:

@@ -86,7 +86,7 @@ def test_results_md_takes_the_grid_and_a_comparison(tmp_path, capsys):
     assert report.main(["--tune", grid, "--compare", str(cmp_dir), "--out", str(docs), "--claims",
                         str(tmp_path / "none.md")]) == 0
     text = (docs / "results.md").read_text()
-    assert "### Tuning on hill (tune_hill)" in text and "settings finished: independent 2 of 2, kmeans 2 of 2" in text
+    assert "### Tuning on hill (tune_hill)" in text and "Trials finished: independent 2 of 2; kmeans 2 of 2;" in text
     assert "Picks: kmeans: lr 0.001, entropy coefficient 0.001; independent: lr 0.0003" in text
     assert "python -m experiments.tune hill --lrs 0.0003 0.001 --ent-coefs 0.001 --k 4 --seeds 2" in text
     assert text.count("**yes**") == 2 and "[`tune_hill_tune.json`](results/tune_hill_tune.json)" in text
