@@ -140,12 +140,13 @@ class MetricsCSV:
             return
         # a ValueError naming the file and line if it is garbled; a file from before the choice
         # columns existed goes on with its own header (the new columns are not in its old rows)
-        read_csv(path, COLUMNS if self.columns[:len(COLUMNS)] == COLUMNS else self.columns)
+        is_metrics = self.columns[:len(COLUMNS)] == COLUMNS  # metrics.csv, with or without choice columns
+        read_csv(path, COLUMNS if is_metrics else self.columns)
         with open(path, newline="") as f:
             reader = csv.DictReader(f)
             # the rows as written, so that a resumed run's file is the uninterrupted one's
             kept = [r for r in reader if float(r["update"]) <= resume_update]
-            if set(reader.fieldnames or ()) < set(self.columns) and self.columns[:len(COLUMNS)] == COLUMNS:
+            if set(reader.fieldnames or ()) < set(self.columns) and is_metrics:
                 self.columns = list(reader.fieldnames)
         tmp = path + ".tmp"
         with open(tmp, "w", newline="") as f:
