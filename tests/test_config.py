@@ -292,7 +292,7 @@ def test_map_dependent_checks_run_where_the_scenario_is_built():
     from marl_cluster.env import ClusterEnv, check_config, default_train_config
 
     cfg = EnvConfig(sim=SimConfig(map="moon"))  # a config alone cannot know the maps
-    known = (r"SimConfig.map must be one of \['crossfire', 'defense', 'flat', 'hill', 'skirmish'\] "
+    known = (r"SimConfig.map must be one of \['crossfire', 'defense', 'flat', 'flat_mixed', 'hill', 'skirmish'\] "
              r"\(or MAP_xS, the map scaled by S\), got 'moon'")
     for build in (check_config, ClusterEnv):
         with pytest.raises(ValueError, match=known):

@@ -319,3 +319,23 @@ def test_crossfire_is_the_registered_mixed_map():
     assert "crossfire" in GROUP_POLICIES and GROUP_DECOMPOSITIONS["crossfire"] == "kmeans_features"
     env = ClusterEnv(EnvConfig(sim=SimConfig(map="crossfire"), decomposition="kmeans_learned"))
     assert env.n_cluster_choices == len(EnvConfig().learned_type_weights)
+
+
+def test_flat_mixed_is_flat_with_mixed_armies():
+    """flat's block and arc, each side 27 Stalkers and 18 Zealots; the arc's lower wing (spawned
+    first, so the first half of the enemies, which flat's plan fights first) is the Stalkers."""
+    from collections import Counter
+
+    from marl_cluster.control.group_scripted import GROUP_DECOMPOSITIONS, GROUP_POLICIES, flat_groups
+
+    sc, flat = maps.make_scenario("flat_mixed"), maps.make_scenario("flat")
+    na = sc.n_allies
+    assert (na, sc.n_enemies) == (flat.n_allies, flat.n_enemies) == (45, 45)
+    assert Counter(sc.composition[:na]) == Counter(sc.composition[na:]) == {"stalker": 27, "zealot": 18}
+    assert set(sc.composition[na:na + 27]) == {"stalker"}
+    slots = np.asarray(sc.spawn.squad_slots)  # [2, E, 2]
+    assert slots[0, :27, 1].mean() < 32.0 < slots[1, :18, 1].mean()  # Stalkers below the army's row, Zealots above
+    assert tuple(np.asarray(sc.params.size)) == tuple(np.asarray(flat.params.size))
+    assert GROUP_POLICIES["flat_mixed"] is flat_groups and "flat_mixed" not in GROUP_DECOMPOSITIONS
+    env = ClusterEnv(EnvConfig(sim=SimConfig(map="flat_mixed"), decomposition="kmeans_learned"))
+    assert env.n_cluster_choices == len(EnvConfig().learned_type_weights)

@@ -24,12 +24,13 @@ WINNING = [
     ("hill", 3),
     ("defense", 8),  # whole groups hold the lanes' gaps by share: 8 groups to come close to the split
     ("crossfire", 2),  # through kmeans_features (GROUP_DECOMPOSITIONS): the Zealots' group and the Stalkers'
+    ("flat_mixed", 4),  # flat's own plan, through position K-means
 ]
 
 # (map, trivial policy) that must lose: `TRIVIAL_GROUP_POLICIES`, each with its own k
 TRIVIAL = [
     (m, p)
-    for m in ("flat", "hill", "defense", "crossfire")
+    for m in ("flat", "hill", "defense", "crossfire", "flat_mixed")
     for p in ("stay", "k1_centroid", "all_centroid")
 ]
 

@@ -166,6 +166,7 @@ GROUP_POLICIES = {
     "hill": hill_groups,
     "defense": defense_groups,
     "crossfire": crossfire_groups,
+    "flat_mixed": flat_groups,  # flat's plan, through position K-means, wins its mixed variant too
 }
 # the maps whose own group policy also plays their scaled versions (`MAP_xS`): the others walk to
 # fixed waypoints, which a scaled map moves

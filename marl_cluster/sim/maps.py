@@ -195,6 +195,27 @@ CROSSFIRE = MapSpec(
     description="mixed armies: Marauders charge the point through the allies while Marines converge on it from afar",
 )
 
+# flat's mixed variant (issue 17): flat's armies and geometry, each side 60 % Stalkers and 40 %
+# Zealots. The enemy arc is two wings of one type each (a squad has one type): 27 Stalkers on the
+# lower wing, spread over its first 90 degrees, and 18 Zealots on the upper 60 degrees. Flat's own
+# group policy still wins it wing by wing (the lower wing, now the Stalkers, meets the army first;
+# the Zealots are slower and come later), and the trivial ones lose (docs/mixed.md, "Flat, mixed").
+FLAT_MIXED = MapSpec(
+    name="flat_mixed",
+    size=(64.0, 64.0),
+    allies=Block(center=(12.0, 32.0), cols=5),
+    ally_units=(("stalker", 0.6), ("zealot", 0.4)),  # 27 Stalkers, 18 Zealots
+    squads=(
+        Squad(Arc(center=(14.0, 32.0), radius=28.0, start_deg=-75, end_deg=15, rows=2), Stance.ATTACK_MOVE,
+              (12.0, 32.0), share=0.6, unit="stalker"),
+        Squad(Arc(center=(14.0, 32.0), radius=28.0, start_deg=15, end_deg=75, rows=2), Stance.ATTACK_MOVE,
+              (12.0, 32.0), share=0.4, unit="zealot"),
+    ),
+    n_enemies=45,  # 27 Stalkers, 18 Zealots
+    time_limit_s=90.0,
+    description="flat, mixed: 27 Stalkers and 18 Zealots a side; the arc's lower wing Stalkers, upper Zealots",
+)
+
 SKIRMISH = MapSpec(
     name="skirmish",
     size=(32.0, 32.0),
@@ -206,7 +227,7 @@ SKIRMISH = MapSpec(
     description="a trivial map for smoke tests: 6 allies win by walking to 3 holding enemies",
 )
 
-MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, CROSSFIRE, SKIRMISH)}
+MAPS: dict[str, MapSpec] = {m.name: m for m in (FLAT, HILL, DEFENSE, CROSSFIRE, FLAT_MIXED, SKIRMISH)}
 
 
 def scaled(spec: MapSpec, s: float) -> MapSpec:
