@@ -68,16 +68,33 @@ def seed_row(run_dir: str) -> dict:
 
 
 def mode_episodes_to(run_dir: str, target: float, episodes: float) -> stats.Censored | None:
-    """The training episodes seed 0 had had at the first periodic mode check (mode_checks.csv,
-    `experiments.run --mode-check-every`) whose win rate reached `target`; censored at `episodes`
-    (all it trained on) if none did; None for a run without mode checks."""
+    """The training episodes seed 0 had had at the first mode check whose win rate reached
+    `target`; censored at `episodes` (all it trained on) if none did; None for a run without
+    periodic mode checks (mode_checks.csv, `experiments.run --mode-check-every`).
+
+    The stop rule's checks count too: each is the same measurement (the policy by the mode on
+    fresh battles at one update), made when the training win rate passes the target. A run from
+    before they were written to mode_checks.csv has them only in eval.json (`stop_checks`), and
+    their training episodes are read from metrics.csv. Without them a seed solved by the mode
+    between two periodic checks would enter as never having got there."""
     from marl_cluster.metrics import MODE_CHECK_COLUMNS, read_csv
+    from marl_cluster.runs import read_json, read_metrics
 
     path = os.path.join(run_dir, "mode_checks.csv")
     if not os.path.exists(path):
         return None
-    rows = sorted((r for r in read_csv(path, MODE_CHECK_COLUMNS) if r["seed"] == 0), key=lambda r: r["update"])
-    hit = next((r["train_episodes"] for r in rows if r["win_rate"] >= target), None)
+    checks = [(r["update"], r["train_episodes"], r["win_rate"]) for r in read_csv(path, MODE_CHECK_COLUMNS)
+              if r["seed"] == 0]
+    ev_path = os.path.join(run_dir, "eval.json")
+    stop_checks = read_json(ev_path).get("stop_checks", []) if os.path.exists(ev_path) else []
+    if stop_checks:
+        so_far, total = {}, 0.0  # seed 0's training episodes through each update
+        for r in sorted((r for r in read_metrics(run_dir) if r["seed"] == 0), key=lambda r: r["update"]):
+            total += float(r["episodes"])
+            so_far[int(r["update"])] = total
+        checks += [(c["update"], so_far[c["update"]], c["mode_win_rates"][0]) for c in stop_checks
+                   if c["update"] in so_far]
+    hit = next((eps for _, eps, win in sorted(checks) if win >= target), None)
     return stats.censored_episodes(hit, episodes)
 
 
@@ -133,7 +150,8 @@ def mode_table(groups: dict[str, list[dict]], reference: str) -> str:
         return ""
     ref = have.get(reference)
     text = ("\nBy the mode: training episodes until each seed's policy, by the mode of its actions, first won "
-            "80 % of a periodic check (`experiments.run --mode-check-every`).\n\n"
+            "80 % of a check: the periodic ones (`experiments.run --mode-check-every`) and the stop rule's, "
+            "which run only once the training win rate passes its target.\n\n"
             f"| configuration | seeds | reached 80 % | episodes, mean ± SD | {reference} ÷ this (bootstrap 95 % "
             "interval) |\n|---|---|---|---|---|\n")
     for name, rows in have.items():

@@ -90,6 +90,13 @@ def _count_episodes(episodes, rows) -> None:
         episodes[int(r["seed"])] += float(r["episodes"])
 
 
+def _mode_rows(checks: list[dict], update: int, steps_per_update: int, episodes) -> list[dict]:
+    """mode_checks.csv's rows for one update's mode checks (periodic or the stop rule's), a seed each,
+    beside each seed's training episodes so far."""
+    return [{"seed": s, "update": update, "env_steps": update * steps_per_update, "train_episodes": episodes[s],
+             "battles": ch["episodes"], "win_rate": ch["win_rate"]} for s, ch in enumerate(checks)]
+
+
 def _mode_check(trainer, state, cfg, episodes: int, update: int, target: float) -> list[dict]:
     """The stop rule's check: whether every seed's deterministic policy wins `target` of `episodes`
     battles from the usual spawn, drawn afresh for each `update` (never the final evaluation's), so
@@ -216,9 +223,7 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
             # the battles are drawn from the update, so a resumed run replays the same checks
             checks = [evaluation.reaches_win_rate(trainer, state, cfg, opts.mode_check_episodes, 0.0, s, battles=update)
                       for s in range(cfg.n_seeds)]
-            mode_csv.write([{"seed": s, "update": update, "env_steps": update * cfg.steps_per_update,
-                             "train_episodes": episodes[s], "battles": ch["episodes"], "win_rate": ch["win_rate"]}
-                            for s, ch in enumerate(checks)])
+            mode_csv.write(_mode_rows(checks, update, cfg.steps_per_update, episodes))
         bar.update(steps_per_chunk)
         rets = [r["mean_return"] for r in rows if np.isfinite(r["mean_return"])]
         bar.set_postfix(sps=f"{sps:,.0f}", win=f"{mean_win:.2f}", ret=f"{np.mean(rets):.2f}" if rets else "-")
@@ -228,6 +233,8 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
                 checks = _mode_check(trainer, state, cfg, opts.stop_check_episodes, update, opts.target_win_rate)
                 stop_checks.append({"update": update, "mode_win_rates": [c["win_rate"] for c in checks],
                                     "episodes": [c["episodes"] for c in checks]})
+                if checking_modes and primary:  # the same measurement as a periodic check (experiments.compare)
+                    mode_csv.write(_mode_rows(checks, update, cfg.steps_per_update, episodes))
                 passed = all(c["reached"] for c in checks)
                 if not passed:
                     played = ", ".join(f"{c['win_rate']:.2f} of {c['episodes']}" for c in checks)

@@ -367,7 +367,7 @@ def test_a_run_stops_as_solved_only_once_the_mode_wins_too(tmp_path, monkeypatch
     already wins most training episodes (attack_move), so the window passes as soon as it is full;
     the mode's checks are patched (0.0 of 4 battles, then 1.0 of 8) to drive the rule: the first check trains on,
     the second stops, and eval.json records both."""
-    from marl_cluster import run_loop
+    from marl_cluster import metrics, run_loop
 
     calls = []
 
@@ -381,13 +381,19 @@ def test_a_run_stops_as_solved_only_once_the_mode_wins_too(tmp_path, monkeypatch
     out = tmp_path / "checked"
     argv = ["skirmish", "--preset", "smoke", "--battles", "64", "--total-steps", str(64 * 16 * 6),
             "--updates-per-chunk", "2", "--set", "n_steps=8", "--set", "n_minibatches=2", "--eval-episodes", "8",
-            "--target-win-rate", "0.5", "--stop-check-episodes", "8", "--no-gif", "--out", str(out)]
+            "--target-win-rate", "0.5", "--stop-check-episodes", "8", "--no-gif", "--out", str(out),
+            "--mode-check-every", "100"]  # no periodic check in this run: mode_checks.csv gets the stop rule's
     assert run.main(argv) == 0
     ev = read_eval(out)
     assert ev["stopped"] == "solved" and len(calls) == 2 and calls[1] == calls[0] + 2
     assert ev["stop_checks"] == [{"update": calls[0], "mode_win_rates": [0.0], "episodes": [4]},
                                  {"update": calls[1], "mode_win_rates": [1.0], "episodes": [8]}]
     assert ev["update"] == calls[1]
+    checks = metrics.read_csv(str(out / "mode_checks.csv"), metrics.MODE_CHECK_COLUMNS)
+    train = rows_of(out / "metrics.csv")
+    so_far = dict(zip([int(r["update"]) for r in train], np.cumsum([float(r["episodes"]) for r in train])))
+    assert [(int(r["update"]), r["battles"], r["win_rate"]) for r in checks] == [(calls[0], 4, 0.0), (calls[1], 8, 1.0)]
+    assert [r["train_episodes"] for r in checks] == [so_far[calls[0]], so_far[calls[1]]]
 
 
 def test_the_acceptance_table_reads_a_finished_run(full_run, tmp_path, capsys):
@@ -570,6 +576,30 @@ def test_the_comparison_reads_the_periodic_mode_checks(full_run, tmp_path, capsy
     with open(out / "seeds.csv") as f:
         got = {r["run"]: (r["mode_episodes_to_80"], r["mode_censored"]) for r in csv.DictReader(f)}
     assert got == {"kmeans_k4_s0": ("120.0", "False"), "independent_s0": ("200.0", "True")}
+
+
+def test_the_comparison_counts_the_stop_rules_mode_checks(full_run, tmp_path, capsys):
+    """A stop-rule check is a mode check too: a seed whose periodic checks never reached 80 % but
+    whose stop check (eval.json, as runs from before mode_checks.csv carried them) won 0.95 at
+    update 2 reached it at its training episodes through update 2; one below 80 % changes nothing."""
+    from experiments import compare
+
+    runs = tmp_path / "hill"
+    _as_seed(full_run, runs / "kmeans_k4_s0", 0, [(60, 0.9), (70, 0.9), (50, 0.9)])
+    _as_seed(full_run, runs / "kmeans_k4_s1", 1, [(60, 0.9), (70, 0.9), (50, 0.9)])
+    for name, stop in (("kmeans_k4_s0", 0.95), ("kmeans_k4_s1", 0.7)):
+        with open(runs / name / "mode_checks.csv", "w") as f:
+            f.write("seed,update,env_steps,train_episodes,battles,win_rate\n0,1,64,60,100,0.3\n")
+        with open(runs / name / "eval.json") as f:
+            ev = json.load(f)
+        ev["stop_checks"] = [{"update": 2, "mode_win_rates": [stop], "episodes": [500]}]
+        with open(runs / name / "eval.json", "w") as f:
+            json.dump(ev, f)
+    assert compare.main([str(runs), "--out", str(tmp_path / "cmp")]) == 0
+    capsys.readouterr()
+    with open(tmp_path / "cmp" / "seeds.csv") as f:
+        got = {r["run"]: (r["mode_episodes_to_80"], r["mode_censored"]) for r in csv.DictReader(f)}
+    assert got == {"kmeans_k4_s0": ("130.0", "False"), "kmeans_k4_s1": ("180.0", "True")}
 
 
 # ---- SIGKILL at any moment (tests/kill_worker.py kills its own process at a chosen point)
