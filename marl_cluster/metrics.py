@@ -191,10 +191,12 @@ def read_csv(path: str, columns=COLUMNS) -> list[dict]:
 
 
 class TensorBoard:
-    """Scalars under namespaced keys (`train/win_rate`, ...) for seed 0; a no-op if tensorboardX
-    is missing."""
+    """Scalars under namespaced keys (`train/win_rate`, ...) for seed 0: every column of `columns`
+    after the first four (seed, update, env_steps, wall_s), as metrics.csv has them; a no-op if
+    tensorboardX is missing."""
 
-    def __init__(self, log_dir: str):
+    def __init__(self, log_dir: str, columns=COLUMNS):
+        self.keys = list(columns)[4:]
         try:
             from tensorboardX import SummaryWriter
         except ImportError:  # pragma: no cover - tensorboardX is a dependency
@@ -208,7 +210,7 @@ class TensorBoard:
         for r in rows:
             if r["seed"] != 0:
                 continue
-            for k in COLUMNS[4:] + [c for c in r if c.startswith("type_weight_")]:
+            for k in self.keys:
                 if np.isfinite(r[k]):
                     self.writer.add_scalar(f"train/{k}", r[k], int(r["env_steps"]))
         self.writer.flush()

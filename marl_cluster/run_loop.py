@@ -157,9 +157,9 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
     # kmeans_learned: metrics.csv also says how often each type weight was picked
     type_weights = cfg.env.learned_type_weights if trainer.env.n_cluster_choices else ()
     if primary:
-        csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if opts.resume else None,
-                                 metrics.COLUMNS + metrics.choice_columns(type_weights))
-        tb = metrics.TensorBoard(os.path.join(out, "tb"))
+        columns = metrics.COLUMNS + metrics.choice_columns(type_weights)
+        csv = metrics.MetricsCSV(os.path.join(out, "metrics.csv"), start_update if opts.resume else None, columns)
+        tb = metrics.TensorBoard(os.path.join(out, "tb"), columns)
         if checking_modes:
             mode_csv = metrics.MetricsCSV(os.path.join(out, "mode_checks.csv"), start_update if opts.resume else None,
                                           metrics.MODE_CHECK_COLUMNS)

@@ -129,6 +129,39 @@ def test_the_type_weight_columns_resume_and_an_older_file_keeps_its_own(tmp_path
     assert [r["update"] for r in metrics.read_csv(str(old))] == [2, 4]
 
 
+def _scalars(log_dir) -> dict:
+    """{tag: [(step, value)]} from the TensorBoard event files in `log_dir` (TFRecord framing:
+    length, its CRC, the Event proto, its CRC)."""
+    import glob
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    out = {}
+    for path in glob.glob(str(log_dir / "events.out.tfevents.*")):
+        data, at = open(path, "rb").read(), 0
+        while at < len(data):
+            (n,) = struct.unpack("<Q", data[at:at + 8])
+            event = event_pb2.Event.FromString(data[at + 12:at + 12 + n])
+            at += 12 + n + 4
+            for v in event.summary.value:
+                out.setdefault(v.tag, []).append((event.step, round(v.simple_value, 6)))
+    return out
+
+
+def test_tensorboard_writes_every_metrics_column_of_seed_0(tmp_path):
+    """TensorBoard logs the columns it is given after seed, update, env_steps and wall_s, the type
+    weights' shares included, for seed 0 only, skipping a NaN (a chunk in which no episode ended)."""
+    cols = metrics.COLUMNS + metrics.choice_columns((0.0, 2.5))
+    rows = [dict.fromkeys(cols, 0.25) | {"seed": s, "update": 2, "env_steps": 64, "win_rate": float("nan"),
+                                           "type_weight_2.5": 0.75 + s} for s in (0, 1)]
+    tb = metrics.TensorBoard(str(tmp_path), cols)
+    tb.write(rows)
+    tb.close()
+    got = _scalars(tmp_path)
+    assert set(got) == {f"train/{c}" for c in cols[4:] if c != "win_rate"}
+    assert got["train/type_weight_2.5"] == [(64, 0.75)] and got["train/loss_rate"] == [(64, 0.25)]
+
 def fake_sweep(d, metrics_text: str, sweep_json: str | None = None):
     """A sweep directory on skirmish whose one configuration, kmeans_k2, finished (sweep_run.json)
     with `metrics_text` as its metrics.csv."""
