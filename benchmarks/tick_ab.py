@@ -116,23 +116,20 @@ def measure(map_name: str, ticks: dict, battles: int, chunk: int, rounds: int, n
     }
 
 
-def profile(map_name: str, battles: int, chunk: int, top: int, n_ticks: int = 40) -> list[dict]:
-    """Trace `n_ticks` of today's tick on `map_name` and return the `top` XLA operations by time:
-    [{"op", "ms_per_tick", "share", "calls"}], the share of all the operations' time."""
+def xla_op_times(run, reps: int = 1):
+    """Trace `reps` calls of `run()` (already compiled and warm) with `jax.profiler`: (microseconds,
+    calls) per XLA operation, as two Counters; the host's Python frames, the executor and the loops
+    around the operations are left out."""
     import collections
     import glob
     import gzip
 
     import jax
 
-    from marl_cluster.sim import physics
-
-    state, make = blob_battles(map_name, battles, chunk, n_ticks)
-    run = make(physics.tick)
-    jax.block_until_ready(run(state))
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d, create_perfetto_trace=True):
-            jax.block_until_ready(run(state))
+            for _ in range(reps):
+                jax.block_until_ready(run())
         path = glob.glob(os.path.join(d, "**", "*perfetto_trace.json.gz"), recursive=True)
         if not path:
             raise RuntimeError("jax.profiler wrote no perfetto trace; is this JAX built with the profiler?")
@@ -142,11 +139,24 @@ def profile(map_name: str, battles: int, chunk: int, top: int, n_ticks: int = 40
     total, calls = collections.Counter(), collections.Counter()
     for e in events:
         name = e.get("name", "")
-        # XLA's own operations only: not the host's Python frames, the executor or the loops around them
         if e.get("ph") != "X" or name.startswith(("$", "Thunk", "while", "Pjit", "Common")):
             continue
         total[name] += e["dur"]
         calls[name] += 1
+    return total, calls
+
+
+def profile(map_name: str, battles: int, chunk: int, top: int, n_ticks: int = 40) -> list[dict]:
+    """Trace `n_ticks` of today's tick on `map_name` and return the `top` XLA operations by time:
+    [{"op", "ms_per_tick", "share", "calls"}], the share of all the operations' time."""
+    import jax
+
+    from marl_cluster.sim import physics
+
+    state, make = blob_battles(map_name, battles, chunk, n_ticks)
+    run = make(physics.tick)
+    jax.block_until_ready(run(state))
+    total, calls = xla_op_times(lambda: run(state))
     all_us = sum(total.values()) or 1
     return [{"op": n, "ms_per_tick": us / 1e3 / n_ticks, "share": us / all_us, "calls": calls[n]}
             for n, us in total.most_common(top)]
