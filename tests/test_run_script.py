@@ -20,21 +20,30 @@ TINY = ("--preset smoke --battles 8 --total-steps 128 --updates-per-chunk 2 --se
         "--set env.sim.frame_skip=64 --eval-episodes 4 --stop-check-episodes 0")
 
 
-def chain(tmp_path, *args):
+def chain(tmp_path, *args, check=True, **env_over):
     env = dict(os.environ, RUNS=str(tmp_path / "runs"), KEEP=str(tmp_path / "keep"), SEEDS="0 1", IND_SEEDS="0",
                EXTRA=TINY, PATH=os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
+    env.update(env_over)
     p = subprocess.run(["sh", SCRIPT, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=1500)
-    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
-    return p.stdout + p.stderr
+    if check:
+        assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+        return p.stdout + p.stderr
+    return p
+
+
+def write_grid(keep, picks=None):
+    """A finished one-trial tuning grid (tune.json) with the given picks."""
+    picks = picks or {"kmeans": {"lr": 0.001, "ent_coef": 0.003}, "independent": {"lr": 0.0003, "ent_coef": 0.01}}
+    (keep / "tune_hill").mkdir(parents=True)
+    rows = [{"trial": "a", "decomposition": d} for d in ("kmeans", "independent")]
+    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"trials_finished": 1, "trials_asked": 1, "rows": rows,
+                                                             "picks": picks}))
 
 
 @pytest.mark.slow  # three tiny runs in subprocesses, and the comparison twice (about 3 minutes)
 def test_the_issue14_chain_on_a_tiny_budget(tmp_path):
     keep = tmp_path / "keep"
-    (keep / "tune_hill").mkdir(parents=True)
-    rows = [{"trial": "a", "decomposition": d} for d in ("kmeans", "independent")]
-    (keep / "tune_hill" / "tune.json").write_text(json.dumps({"trials_finished": 1, "trials_asked": 1, "rows": rows,
-        "picks": {"kmeans": {"lr": 0.001, "ent_coef": 0.003}, "independent": {"lr": 0.0003, "ent_coef": 0.01}}}))
+    write_grid(keep)
     out = chain(tmp_path, "compare", "skirmish", "kmeans_k2")
     runs = ["kmeans_k2_s0", "kmeans_k2_s1", "independent_s0"]
     for name in runs:
@@ -73,4 +82,30 @@ def test_an_unfinished_grid_gives_no_pick(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert p.returncode != 0
     assert "3 of 6 trials finished for kmeans" in p.stderr and "finish step 1" in p.stderr
+    assert not (tmp_path / "runs" / "skirmish").exists()
+
+
+@pytest.mark.slow  # two tiny runs in subprocesses and the comparison (about 2 minutes)
+def test_one_budget_for_every_configuration(tmp_path):
+    """`budget MAP DECISIONS CONFIG...` (issue 17's experiment): each configuration at its pick and
+    at the same decisions, the independent agent included, with no episode cap, then the page."""
+    keep = tmp_path / "keep"
+    write_grid(keep)
+    out = chain(tmp_path, "budget", "skirmish", "192", "kmeans_k2", "independent", SEEDS="0",
+                EXTRA=TINY.replace("--total-steps 128 ", ""))
+    km = json.loads((keep / "skirmish" / "kmeans_k2_s0" / "config.json").read_text())
+    ind = json.loads((keep / "skirmish" / "independent_s0" / "config.json").read_text())
+    assert (km["total_steps"], km["lr"], km["env"]["decomposition"], km["env"]["k"]) == (192, 0.001, "kmeans", 2)
+    assert (ind["total_steps"], ind["lr"], ind["env"]["decomposition"]) == (192, 0.0003, "independent")
+    assert len(re.findall(r"\d\d:\d\d training", out)) == 2 and "--max-episodes" not in out
+    with open(keep / "skirmish" / "compare" / "seeds.csv") as f:
+        assert sorted(r["run"] for r in csv.DictReader(f)) == ["independent_s0", "kmeans_k2_s0"]
+
+
+def test_a_configuration_that_names_no_decomposition_is_refused_before_training(tmp_path):
+    keep = tmp_path / "keep"
+    write_grid(keep)
+    p = chain(tmp_path, "budget", "skirmish", "192", "kmeans_k2", "kmeans4", check=False)
+    assert p.returncode != 0
+    assert "configuration 'kmeans4' is neither DECOMPOSITION_kK nor independent" in p.stderr
     assert not (tmp_path / "runs" / "skirmish").exists()

@@ -9,6 +9,14 @@
 #   sh docs/results/i14/run.sh lanes        # step 6: defense's behaviour
 #   sh docs/results/i14/run.sh report       # docs/results.md from what is kept
 #   sh docs/results/i14/run.sh compare MAP CONFIG...   # what hill/flat/defense do, for any map
+#   sh docs/results/i14/run.sh budget MAP DECISIONS CONFIG...   # every configuration at one budget
+#
+# CONFIG is DECOMPOSITION_kK (kmeans_k4, kmeans_features_k2, army_grid_k4, ...) or independent;
+# each runs at its decomposition's pick in the hill grid ($TUNE, default $KEEP/tune_hill): the
+# independent agent at its own, every group-level decomposition at K-means'. `budget` is issue 17's
+# experiment (item 5): the same decisions for every configuration, the independent agent included,
+# where `compare` is issue 14's protocol (the clustered seeds to convergence, then the independent
+# agent to 3x their median episodes to 80 %); a run may still stop early as solved.
 #
 # The run directories live under $RUNS (default /work/runs/i14), outside the work tree. Each run's
 # result files (no checkpoints) are copied to docs/results/i14/ as soon as it ends
@@ -18,6 +26,7 @@
 set -eu
 RUNS=${RUNS:-/work/runs/i14}
 KEEP=${KEEP:-docs/results/i14}
+TUNE=${TUNE:-$KEEP/tune_hill}       # the tuning grid whose picks every run takes
 EXTRA=${EXTRA:-}                     # more flags for every run (the tests: a tiny smoke budget)
 # every 5 chunks each seed's policy by the mode plays 200 fresh battles (mode_checks.csv), so that
 # episodes to 80 % can be read by the mode too (the open question in docs/results/plan_issue14.md)
@@ -31,7 +40,7 @@ keep() { python -m experiments.archive "$RUNS/$1" "$KEEP/$1"; }
 restore() { if [ -d "$KEEP/$1" ]; then python -m experiments.archive "$KEEP/$1" "$RUNS/$1" --keep-existing; fi; }
 
 pick() {  # the --set flags of a decomposition's pick in the hill grid
-  python - "$KEEP/tune_hill/tune.json" "$1" <<'PY'
+  python - "$TUNE/tune.json" "$1" <<'PY'
 import json, sys
 grid = json.load(open(sys.argv[1]))
 done = len({r["trial"] for r in grid["rows"] if r["decomposition"] == sys.argv[2]})
@@ -66,16 +75,34 @@ PY
 comparison() {  # MAP CLUSTERED...: the clustered seeds, then the independent agent, then the page
   map=$1; shift
   restore "$map"
-  km=$(pick kmeans)  # the independent agent's pick is read only when its turn comes
+  for cfg in "$@"; do f=$(flags "$cfg"); done  # the independent agent's pick is read only when its turn comes
   for cfg in "$@"; do
-    dec=${cfg%_k*}; k=${cfg##*_k}
-    for s in $SEEDS; do one "$map" "$cfg" "$s" --decomposition "$dec" --k "$k" $km; done
+    f=$(flags "$cfg")
+    for s in $SEEDS; do one "$map" "$cfg" "$s" $f; done
   done
   python -m experiments.compare "$KEEP/$map" --out "$KEEP/$map/compare"
-  budget=$(ind_budget "$map"); ind=$(pick independent)
+  budget=$(ind_budget "$map"); f=$(flags independent)
   for s in $IND_SEEDS; do
-    one "$map" independent "$s" --decomposition independent --total-steps "$IND_MAX_DECISIONS" \
-      --max-episodes "$budget" $ind
+    one "$map" independent "$s" --total-steps "$IND_MAX_DECISIONS" --max-episodes "$budget" $f
+  done
+  python -m experiments.compare "$KEEP/$map" --out "$KEEP/$map/compare"
+}
+
+flags() {  # CONFIG: the decomposition, k and pick flags of one configuration
+  case $1 in
+    independent) p=$(pick independent) || exit 1; echo "--decomposition independent $p" ;;
+    *_k*) p=$(pick kmeans) || exit 1; echo "--decomposition ${1%_k*} --k ${1##*_k} $p" ;;
+    *) echo "run.sh: configuration '$1' is neither DECOMPOSITION_kK nor independent" >&2; exit 2 ;;
+  esac
+}
+
+budget() {  # MAP DECISIONS CONFIG...: every configuration's seeds at one budget, then the page
+  map=$1; steps=$2; shift 2
+  restore "$map"
+  for cfg in "$@"; do f=$(flags "$cfg"); done  # every pick and name checked before anything trains
+  for cfg in "$@"; do
+    f=$(flags "$cfg")
+    for s in $SEEDS; do one "$map" "$cfg" "$s" --total-steps "$steps" $f; done
   done
   python -m experiments.compare "$KEEP/$map" --out "$KEEP/$map/compare"
 }
@@ -94,11 +121,13 @@ case "${1:-}" in
   flat) comparison flat kmeans_k4 army_grid_k4 ;;
   defense) comparison defense kmeans_k2 kmeans_k4 army_grid_k4 ;;
   compare) shift; comparison "$@" ;;
+  budget) shift; budget "$@" ;;
   ksweep)
+    km=$(pick kmeans)  # (in the command line below a failed pick would go unnoticed)
     for map in hill flat defense; do
       restore "ksweep_$map"
       resume=""; if [ -f "$RUNS/ksweep_$map/sweep.json" ]; then resume="--resume"; fi
-      python -m experiments.sweep "$map" --k 1 2 3 4 6 8 --seeds 3 --total-steps 4e5 $(pick kmeans) \
+      python -m experiments.sweep "$map" --k 1 2 3 4 6 8 --seeds 3 --total-steps 4e5 $km \
         --scripted-episodes 1000 --out "$RUNS/ksweep_$map" $resume
       keep "ksweep_$map"
     done ;;
@@ -111,6 +140,6 @@ case "${1:-}" in
     for m in hill flat defense; do if [ -f "$KEEP/ksweep_$m/summary.csv" ]; then set -- "$@" "$KEEP/ksweep_$m"; fi; done
     if [ -f "$KEEP/defense_lanes/lanes.json" ]; then set -- "$@" --lanes "$KEEP/defense_lanes"; fi
     python -m experiments.report --tune "$KEEP/tune_hill" "$@" --out docs ;;
-  *) echo "usage: sh docs/results/i14/run.sh tune_hill|hill|flat|defense|ksweep|lanes|report|compare MAP CONFIG..." >&2
+  *) echo "usage: sh docs/results/i14/run.sh tune_hill|hill|flat|defense|ksweep|lanes|report|compare MAP CONFIG...|budget MAP DECISIONS CONFIG..." >&2
      exit 2 ;;
 esac
