@@ -85,7 +85,7 @@ def test_an_unfinished_grid_gives_no_pick(tmp_path):
     assert not (tmp_path / "runs" / "skirmish").exists()
 
 
-@pytest.mark.slow  # two tiny runs in subprocesses and the comparison (about 2 minutes)
+@pytest.mark.slow  # two tiny runs in subprocesses and the comparison (a few minutes; with the test above 8.7 min here)
 def test_one_budget_for_every_configuration(tmp_path):
     """`budget MAP DECISIONS CONFIG...` (issue 17's experiment): each configuration at its pick and
     at the same decisions, the independent agent included, with no episode cap, then the page."""
