@@ -235,6 +235,13 @@ def test_kmeans_learned_clusters_with_the_chosen_weight(tiny_env):
     assert all(len(set(types[by_type == g])) == 1 for g in range(2))
     place = np.asarray(by_place.groups.labels)
     assert len(set(place[:3])) == 1 and len(set(place[3:])) == 1 and place[0] != place[3]
+    # and back: warm-started from the place groups, weight 10 keeps them. At weight 10 the place
+    # split is in fact K-means' better optimum here (within-group squared distances 302 against the
+    # type split's 804), which the cold start at reset missed. So what a pick does depends on the
+    # groups it starts from (docs/mixed.md, "Not built")
+    back = by_place.replace(battle=state.battle)
+    _, kept, *_ = env.step_env(key, back, (moves, jnp.int32(1)), params)
+    np.testing.assert_array_equal(np.asarray(kept.groups.labels), place)
 
 
 def test_the_evaluation_counts_the_picks_of_running_battles(tiny_env):
