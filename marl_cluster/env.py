@@ -108,6 +108,10 @@ class EnvState:
     groups: Groups  # the groups the next actions are for
     episode_return: jnp.ndarray  # [] float32 so far
     episode_length: jnp.ndarray  # [] int32 decisions so far
+    # kmeans_learned only: [] int32 index of the type weight that made `groups` (-1: the config's
+    # `kmeans_type_weight`, as at an episode's start); None for every other decomposition, so their
+    # state, and their checkpoints, are as before
+    choice: jnp.ndarray | None = None
 
 
 @struct.dataclass
@@ -278,6 +282,7 @@ class ClusterEnv:
             groups=self.cluster(k_cluster, battle, None),
             episode_return=jnp.zeros((), jnp.float32),
             episode_length=jnp.zeros((), jnp.int32),
+            choice=jnp.int32(-1) if self.n_cluster_choices else None,
         )
 
     def _advance(self, key, state: EnvState, actions, params: EnvParams):
@@ -301,6 +306,15 @@ class ClusterEnv:
         battle = rollout.set_ally_orders(battle, orders, na)
         battle, ticks, (tick_states, tick_infos) = rollout.run_ticks_kept(battle, sc, self.config.sim.frame_skip)
         groups = self.cluster(key, battle, state.groups, choice)
+        new_choice = state.choice
+        if choice is not None and state.choice is not None:
+            # a pick that differs from the last one clusters from a cold start: warm-started from
+            # groups made at another weight, K-means can stay in their optimum (tests/test_mixed.py),
+            # and a pick's groups should depend on where the units are, not on the picks before it
+            cold = self.cluster(key, battle, None, choice)
+            changed = jnp.asarray(choice) != state.choice
+            groups = jax.tree_util.tree_map(lambda c, w: jnp.where(changed, c, w), cold, groups)
+            new_choice = jnp.asarray(choice, jnp.int32)
         out = battle.outcome
         was_running = state.battle.outcome == RUNNING
         win = was_running & (out == WIN)
@@ -322,7 +336,7 @@ class ClusterEnv:
             shaping = shaping_term(self.potential(state.battle), self.potential(battle), end, c.shaping_gamma)
             reward = reward + c.approach_shaping * shaping
         ep_len = state.episode_length + 1
-        new = EnvState(battle=battle, groups=groups, episode_return=ep_ret, episode_length=ep_len)
+        new = EnvState(battle=battle, groups=groups, episode_return=ep_ret, episode_length=ep_len, choice=new_choice)
         info = EnvInfo(
             done=done,
             win=win,

@@ -207,15 +207,18 @@ def _learned_env(**kw):
 
 
 def test_kmeans_learned_clusters_with_the_chosen_weight(tiny_env):
-    """A decision given (moves, choice c) groups the survivors exactly as `kmeans_features` with
-    `kmeans_type_weight` = learned_type_weights[c] does; a bare move array keeps the config's weight."""
+    """A decision given (moves, choice c) after one that picked c too groups the survivors exactly
+    as `kmeans_features` with `kmeans_type_weight` = learned_type_weights[c] does (warm-started
+    from the groups before); a pick that differs from the last one clusters from a cold start, as
+    an episode's first clustering does; a bare move array keeps the config's weight."""
     weights = (0.0, 10.0)
     env = _learned_env(learned_type_weights=weights, kmeans_type_weight=10.0)
     params = env.default_params()
     _, state = env.reset(jax.random.PRNGKey(0), params)
-    # allies 0-2 on the left, 3-5 on the right; the types alternate (0, 1, 0, 1, 0, 1), so grouping
-    # by place and grouping by type disagree
-    left_right = jnp.asarray([[4.0, 10.0], [4.0, 13.0], [4.0, 16.0], [28.0, 10.0], [28.0, 13.0], [28.0, 16.0]])
+    assert int(state.choice) == -1  # made at the config's weight
+    # allies 0-2 on the left, 3-5 on the right, 11 cells apart; the types alternate (0, 1, 0, 1, 0, 1),
+    # so grouping by place and grouping by type disagree
+    left_right = jnp.asarray([[4.0, 10.0], [4.0, 13.0], [4.0, 16.0], [15.0, 10.0], [15.0, 13.0], [15.0, 16.0]])
     state = state.replace(battle=state.battle.replace(pos=state.battle.pos.at[:6].set(left_right)))
     moves = jnp.zeros(env.action_shape)
     key = jax.random.PRNGKey(1)
@@ -223,25 +226,33 @@ def test_kmeans_learned_clusters_with_the_chosen_weight(tiny_env):
         ref = ClusterEnv(EnvConfig(sim=SimConfig(map=TINY.name, n_battles=1), decomposition="kmeans_features", k=2,
                                    resolution=8, kmeans_type_weight=w))
         _, want, *_ = ref.step_env(key, state, moves, ref.default_params())
-        _, got, *_ = env.step_env(key, state, (moves, jnp.int32(c)), params)
+        same = state.replace(choice=jnp.int32(c))  # the last decision picked c too
+        _, got, *_ = env.step_env(key, same, (moves, jnp.int32(c)), params)
         np.testing.assert_array_equal(np.asarray(got.groups.labels), np.asarray(want.groups.labels))
         np.testing.assert_allclose(np.asarray(got.groups.centers), np.asarray(want.groups.centers))
-    _, bare, *_ = env.step_env(key, state, moves, params)
+        assert int(got.choice) == c
+    _, bare, *_ = env.step_env(key, same, moves, params)
     np.testing.assert_array_equal(np.asarray(bare.groups.labels), np.asarray(got.groups.labels))  # weight 10
+    assert int(bare.choice) == 1
     # so the choice decides the groups: weight 10 splits by type, weight 0 by place
-    _, by_place, *_ = env.step_env(key, state, (moves, jnp.int32(0)), params)
+    _, by_place, *_ = env.step_env(key, state.replace(choice=jnp.int32(0)), (moves, jnp.int32(0)), params)
     types = np.asarray(env.unit_type[: env.scenario.n_allies])
     by_type = np.asarray(got.groups.labels)
     assert all(len(set(types[by_type == g])) == 1 for g in range(2))
     place = np.asarray(by_place.groups.labels)
     assert len(set(place[:3])) == 1 and len(set(place[3:])) == 1 and place[0] != place[3]
-    # and back: warm-started from the place groups, weight 10 keeps them. At weight 10 the place
-    # split is in fact K-means' better optimum here (within-group squared distances 302 against the
-    # type split's 804), which the cold start at reset missed. So what a pick does depends on the
-    # groups it starts from (docs/mixed.md, "Not built")
-    back = by_place.replace(battle=state.battle)
-    _, kept, *_ = env.step_env(key, back, (moves, jnp.int32(1)), params)
-    np.testing.assert_array_equal(np.asarray(kept.groups.labels), place)
+    # then weight 10 again: warm-started from the place groups K-means would keep them, a local
+    # optimum (within-group squared distances 302, against 197 for the type split: a type-1 unit on
+    # the left is 89 from its own group's centre and 143 from the other's), so the changed pick
+    # clusters from a cold start instead, which finds the type split
+    _, switched, *_ = env.step_env(key, by_place.replace(battle=state.battle), (moves, jnp.int32(1)), params)
+    warm = env.cluster(key, switched.battle, by_place.groups, jnp.int32(1))
+    cold = env.cluster(key, switched.battle, None, jnp.int32(1))
+    np.testing.assert_array_equal(np.asarray(warm.labels), place)
+    np.testing.assert_array_equal(np.asarray(switched.groups.labels), np.asarray(cold.labels))
+    again = np.asarray(switched.groups.labels)
+    assert all(len(set(types[again == g])) == 1 for g in range(2))  # by type, as at the reset
+    assert int(switched.choice) == 1
 
 
 def test_the_evaluation_counts_the_picks_of_running_battles(tiny_env):
