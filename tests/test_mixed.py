@@ -189,6 +189,11 @@ def test_a_mixed_map_trains_with_feature_kmeans(tiny_env, decomposition):
     assert kernels and kernels[0].shape[3] == 2 + 4  # Ta local + (Ta + Te) world channels
     assert ("choice" in ts.params) == (decomposition == "kmeans_learned")
     if decomposition == "kmeans_learned":
+        # the chooser acts on every decision but one that ended its episode (its pick is never applied)
+        mask = train.policy_mask(trainer.parts, group_mask=jnp.asarray([[True, False]] * 3),
+                                 done=jnp.asarray([False, True, False]))
+        np.testing.assert_array_equal(np.asarray(mask), [[True, False, True], [True, False, False],
+                                                         [True, False, True]])
         assert ts.params["choice"]["kernel"].shape[-1] == len(cfg.env.learned_type_weights)
         assert not np.allclose(np.asarray(ts.params["choice"]["kernel"]), np.asarray(ts0.params["choice"]["kernel"]))
         variables = {"params": jax.tree_util.tree_map(lambda a: a[0], ts.params)}

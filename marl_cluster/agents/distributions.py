@@ -117,7 +117,8 @@ class WithChoice:
     base's raw [..., G, D], the choice [...] int32); the action the env takes, a pair (moves
     [..., G, D], the choice). `log_prob` and `entropy` are [..., G + 1]: the groups' columns, then the
     choice's, so PPO treats the army's chooser as one more agent sharing the team's advantage, with
-    its own clipped ratio (`train.policy_mask` gives its column a True mask).
+    its own clipped ratio (`train.policy_mask` gives its column a True mask, except on a decision
+    that ended its episode, whose pick is never applied).
     """
 
     def __init__(self, base, n_choices: int):

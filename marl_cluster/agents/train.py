@@ -95,6 +95,9 @@ class Batch:
     value: jnp.ndarray  # [...] the rollout's value estimate
     advantage: jnp.ndarray  # [...] GAE (normalised per minibatch in `optimiser_step`)
     target: jnp.ndarray  # [...] value target: advantage + value
+    # [...] bool: the decision ended its episode (kmeans_learned: that decision's type-weight pick
+    # is never applied, so `policy_mask` leaves it out of the loss); None: no decision did
+    done: jnp.ndarray | None = None
 
 
 @struct.dataclass
@@ -270,14 +273,16 @@ def forward(parts: Parts, variables: dict, obs: Observation, train: bool):
     return logits, values, stats
 
 
-def policy_mask(parts: Parts, obs: Observation | None = None, group_mask=None) -> jnp.ndarray:
+def policy_mask(parts: Parts, obs: Observation | None = None, group_mask=None, done=None) -> jnp.ndarray:
     """[N, G] which columns of the policy's log-probabilities are acting agents: the living groups
     (`obs.mask`, or `group_mask` [N, G]), and with `kmeans_learned` a last column [N, G + 1] for
-    the army's type-weight choice, always acting (`distributions.WithChoice`)."""
+    the army's type-weight choice (`distributions.WithChoice`), acting on every decision but one
+    that ended its episode (`done` [N]; None: none did), whose pick the reset throws away."""
     mask = obs.mask if group_mask is None else group_mask
     if not parts.env.n_cluster_choices:
         return mask
-    return jnp.concatenate([mask, jnp.ones(mask.shape[:-1] + (1,), bool)], axis=-1)
+    chooses = jnp.ones(mask.shape[:-1], bool) if done is None else ~done
+    return jnp.concatenate([mask, chooses[..., None]], axis=-1)
 
 
 def variables_of(parts: Parts, params: dict, batch_stats: dict) -> dict:
@@ -333,7 +338,7 @@ def advantages(parts: Parts, ro: Rollout) -> Batch:
     adv, target = ppo.compute_gae(t.reward, t.value, t.done, ro.last_value, parts.config.gamma,
                                   parts.config.gae_lambda)
     return Batch(source=t.source, raw_action=t.raw_action, log_prob=t.log_prob, value=t.value, advantage=adv,
-                 target=target)
+                 target=target, done=t.done)
 
 
 def entropy_coefficient(config: TrainConfig, update) -> jnp.ndarray:
@@ -356,7 +361,7 @@ def loss(parts: Parts, params: dict, batch_stats: dict, mb: Batch, key: jax.Arra
     obs = jax.vmap(parts.buffer.load)(mb.source)
     logits, value, new_stats = forward(parts, variables_of(parts, params, batch_stats), obs, train=True)
     log_prob = parts.dist.log_prob(logits, mb.raw_action)
-    mask = policy_mask(parts, obs)
+    mask = policy_mask(parts, obs, done=mb.done)
     pl, clip_frac = ppo.policy_loss(log_prob, mb.log_prob, mb.advantage, mask, cfg.clip_eps, n_acting)
     vl = ppo.value_loss(value, mb.value, mb.target, cfg.clip_eps, n_samples)
     ent = ppo.masked_mean(parts.dist.entropy(logits, key), mask, n_acting)
@@ -425,7 +430,7 @@ def sharded_gradient(parts: Parts, params: dict, mb: Batch, key: jax.Array, ent_
 
     def local(params, mb, key, ent_coef):
         adv = mb.advantage
-        acting = policy_mask(parts, group_mask=jax.vmap(parts.buffer.mask)(mb.source))
+        acting = policy_mask(parts, group_mask=jax.vmap(parts.buffer.mask)(mb.source), done=mb.done)
         n, total, n_acting = psum(jnp.stack([jnp.float32(adv.size), adv.sum(), acting.sum().astype(jnp.float32)]))
         mean = total / n
         std = jnp.sqrt(psum(((adv - mean) ** 2).sum()) / n)
