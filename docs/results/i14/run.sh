@@ -75,7 +75,7 @@ PY
 comparison() {  # MAP CLUSTERED...: the clustered seeds, then the independent agent, then the page
   map=$1; shift
   restore "$map"
-  for cfg in "$@"; do f=$(flags "$cfg"); done  # the independent agent's pick is read only when its turn comes
+  checked "$@"  # (the independent agent's pick is read only when its turn comes)
   for cfg in "$@"; do
     f=$(flags "$cfg")
     for s in $SEEDS; do one "$map" "$cfg" "$s" $f; done
@@ -96,10 +96,14 @@ flags() {  # CONFIG: the decomposition, k and pick flags of one configuration
   esac
 }
 
+checked() {  # CONFIG...: every name and pick readable, before anything trains
+  for cfg in "$@"; do flags "$cfg" > /dev/null; done
+}
+
 budget() {  # MAP DECISIONS CONFIG...: every configuration's seeds at one budget, then the page
   map=$1; steps=$2; shift 2
   restore "$map"
-  for cfg in "$@"; do f=$(flags "$cfg"); done  # every pick and name checked before anything trains
+  checked "$@"
   for cfg in "$@"; do
     f=$(flags "$cfg")
     for s in $SEEDS; do one "$map" "$cfg" "$s" --total-steps "$steps" $f; done
