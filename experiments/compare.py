@@ -1,6 +1,7 @@
 """The paper's comparison from single-seed runs of one map: episodes to 80 % per configuration, the
 independent agent's ratio over each with a bootstrap interval, each seed's evaluation with its
-Wilson interval, and Figure 3 against episodes (issue 14; `marl_cluster.comparison`).
+Wilson interval, the wall-clock to 80 % where it was measured (one launch, no `shared_machine.txt`
+in the run directory), and Figure 3 against episodes (issue 14; `marl_cluster.comparison`).
 
     python -m experiments.compare /work/runs/i14/hill [--out docs/results/i14/hill] [--reference independent]
 

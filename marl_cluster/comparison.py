@@ -8,6 +8,12 @@ each seed's final evaluation by the mode with its Wilson interval, and the ratio
 mean episodes to 80 % (the independent agent's, by default) over its own, with a bootstrap 95 %
 interval over seeds (`stats.bootstrap_ratio`). Figure 3 against episodes, a thin line per seed.
 
+Wall-clock to 80 % (launch to the first 80 % window, compiles and mode checks included) counts only
+for a seed whose clock is a measurement: one launch (a resumed run's clock restarts), on a machine
+nothing else used. A run that shared the machine says so in a file `shared_machine.txt` in its
+directory (one line: what ran beside it, and when), written by whoever knows; its wall-clock is then
+left out, and the tables say how many seeds each figure rests on.
+
 Why per-seed directories and not a sweep's vmapped seeds: each seed resumes on its own, and each is
 exactly the default command's run (`python -m experiments.run MAP --seed N ...`).
 """
@@ -22,6 +28,7 @@ import re
 from marl_cluster import stats, summaries
 
 REFERENCE = "independent"  # the configuration whose episodes are the ratio's numerator
+SHARED = "shared_machine.txt"  # in a run directory: its wall-clock is no measurement (what shared the machine)
 _SEED_SUFFIX = re.compile(r"^(?P<config>.+)_s(?P<seed>\d+)$")
 
 
@@ -52,18 +59,33 @@ def expand(paths: list[str]) -> list[str]:
 
 def seed_row(run_dir: str) -> dict:
     """One run as a row: `summaries.run_row`'s columns plus its configuration's name, its
-    decomposition and k, the episodes it trained on, and its episodes to 80 % as a
-    `stats.Censored` (`to80`)."""
+    decomposition and k, the episodes it trained on, its episodes to 80 % as a `stats.Censored`
+    (`to80`), and its wall-clock to 80 % in seconds (`wall_to80`: a `stats.Censored`, censored at
+    launch-to-end for a seed that never got there; None when `clock` is not "idle" but "resumed",
+    "shared", with `shared` the reason read from SHARED, or "unrecorded")."""
     from marl_cluster.runs import load_config, read_metrics
 
     row = summaries.run_row(run_dir)
     cfg = load_config(run_dir)
     episodes = float(sum(float(r["episodes"]) for r in read_metrics(run_dir)))
     reached = row["episodes_to_80"]
+    shared_path = os.path.join(run_dir, SHARED)
+    shared = ""
+    if os.path.exists(shared_path):
+        with open(shared_path) as f:
+            shared = " ".join(f.read().split()) or "(no reason given)"
+    clock = "resumed" if row["resumed"] else "shared" if shared else "idle"
+    wall = None
+    if clock == "idle" and not math.isfinite(row["launch_to_train_end_s"]):
+        clock = "unrecorded"  # eval.json from before launch_to_train_end_s was written
+    if clock == "idle":
+        hit = row["wall_to_80_s"]
+        wall = (stats.Censored(float(hit), False) if math.isfinite(hit)
+                else stats.Censored(float(row["launch_to_train_end_s"]), True))
     row.update(config=config_name(run_dir), decomposition=cfg.env.decomposition, k=cfg.env.k,
                train_episodes=episodes, to80=stats.censored_episodes(reached if math.isfinite(reached) else None,
                                                                     episodes),
-               mode_to80=mode_episodes_to(run_dir, 0.8, episodes))
+               mode_to80=mode_episodes_to(run_dir, 0.8, episodes), clock=clock, shared=shared, wall_to80=wall)
     return row
 
 
@@ -166,6 +188,48 @@ def mode_table(groups: dict[str, list[dict]], reference: str) -> str:
     return text
 
 
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:,.1f} min"
+
+
+def wall_table(groups: dict[str, list[dict]], reference: str) -> str:
+    """Per configuration: wall-clock from launch to 80 % over the seeds whose clock is a measurement
+    (mean ± SD; a seed that never got there at its launch-to-end, a lower bound), the reference's
+    ratio over it with its bootstrap interval, and the median over the same seeds of each one's
+    median decisions/s a chunk."""
+    import numpy as np
+
+    ref = [r["wall_to80"] for r in groups.get(reference, []) if r["wall_to80"] is not None]
+    text = ("\nWall-clock: launch to the first 80 % window (compiles and mode checks included), over the seeds "
+            f"whose clock is a measurement: one launch, nothing else on the machine (a run that shared it has a "
+            f"`{SHARED}` saying what and when).\n\n"
+            f"| configuration | seeds with a measured clock | wall-clock to 80 %, mean ± SD | {reference} ÷ this "
+            "(bootstrap 95 % interval) | decisions/s a chunk, median |\n|---|---|---|---|---|\n")
+    for name, rows in groups.items():
+        w = [r["wall_to80"] for r in rows if r["wall_to80"] is not None]
+        why = [r["clock"] for r in rows if r["wall_to80"] is None]
+        note = ", ".join(f"{why.count(c)} {c}" for c in ("resumed", "shared", "unrecorded") if why.count(c))
+        if not w:
+            text += f"| {name} | 0 of {len(rows)} ({note}) | – | – | – |\n"
+            continue
+        rate = float(np.median([r["median_steps_per_s"] for r in rows if r["wall_to80"] is not None]))
+        sd = stats.sample_sd([x.value for x in w])
+        cens = sum(x.censored for x in w)
+        mean = _minutes(float(np.mean([x.value for x in w])))
+        spread = f" ± {_minutes(sd)}" if math.isfinite(sd) else ""
+        ratio = stats.bootstrap_ratio(ref, w).text() if ref and name != reference else "–"
+        text += (f"| {name} | {len(w)} of {len(rows)}{f' ({note})' if note else ''} | {mean}{spread}"
+                 f"{f' ({cens} censored)' if cens else ''} | {ratio} | {rate:,.0f} |\n")
+    return text
+
+
+def _wall_cell(r: dict) -> str:
+    if r["wall_to80"] is None:
+        return f"– ({r['clock']})"
+    c = r["wall_to80"]
+    return f"≥ {_minutes(c.value)} (never reached)" if c.censored else _minutes(c.value)
+
+
 def markdown(groups: dict[str, list[dict]], summaries_: list[dict], reference: str) -> str:
     """The per-configuration table (with the ratio column) and the per-seed table."""
     text = ("| configuration | decomposition | k | seeds | reached 80 % | episodes to 80 %, mean ± SD | "
@@ -179,21 +243,27 @@ def markdown(groups: dict[str, list[dict]], summaries_: list[dict], reference: s
                  f"{s['episodes_to_80_mean']:,.0f}{sd}{cens} | {ratio} | {s['won_90']} of {s['seeds']} | "
                  f"{s['eval_mode_mean']:.3f} | {s['eval_sampled_mean']:.3f} |\n")
     text += mode_table(groups, reference)
+    text += wall_table(groups, reference)
     text += ("\n| run | configuration | seed | decisions | stopped | training episodes | episodes to 80 % | "
-             "by the mode, to 80 % | evaluation, mode (Wilson 95 % interval) | sampled |\n"
-             "|---|---|---|---|---|---|---|---|---|---|\n")
+             "by the mode, to 80 % | wall-clock to 80 % | evaluation, mode (Wilson 95 % interval) | sampled |\n"
+             "|---|---|---|---|---|---|---|---|---|---|---|\n")
     for name, rows in groups.items():
         for r in sorted(rows, key=lambda r: r["seed"]):
             lo, hi = r["mode_ci95"]
             text += (f"| {r['run']} | {name} | {r['seed']} | {r['decisions']:,} | {r['stopped']} | "
                      f"{r['train_episodes']:,.0f} | {_episodes_cell(r['to80'])} | {_episodes_cell(r['mode_to80'])} | "
+                     f"{_wall_cell(r)} | "
                      f"{r['mode']:.3f} ({lo:.3f}–{hi:.3f}) | {r['sampled']:.3f} |\n")
+    shared = [(r["run"], r["shared"]) for rows in groups.values() for r in rows if r["shared"]]
+    if shared:
+        text += "\nRuns that shared the machine (their wall-clock is left out):\n\n"
+        text += "".join(f"- {run}: {why}\n" for run, why in sorted(shared))
     return text
 
 
 SEED_COLUMNS = ["run", "config", "decomposition", "k", "seed", "decisions", "stopped", "train_episodes",
-                "episodes_to_80", "censored", "mode_episodes_to_80", "mode_censored", "mode", "mode_lo", "mode_hi",
-                "sampled"]
+                "episodes_to_80", "censored", "mode_episodes_to_80", "mode_censored",
+                "wall_to_80_s", "wall_censored", "clock", "median_steps_per_s", "mode", "mode_lo", "mode_hi", "sampled"]
 
 
 def write_seed_csv(groups: dict[str, list[dict]], path: str) -> None:
@@ -202,8 +272,10 @@ def write_seed_csv(groups: dict[str, list[dict]], path: str) -> None:
         w.writeheader()
         for rows in groups.values():
             for r in rows:
-                m = r["mode_to80"]
+                m, t = r["mode_to80"], r["wall_to80"]
                 w.writerow({**{k: r[k] for k in SEED_COLUMNS if k in r}, "episodes_to_80": r["to80"].value,
+                            "wall_to_80_s": "" if t is None else round(t.value, 1),
+                            "wall_censored": "" if t is None else t.censored,
                             "censored": r["to80"].censored, "mode_episodes_to_80": "" if m is None else m.value,
                             "mode_censored": "" if m is None else m.censored,
                             "mode_lo": r["mode_ci95"][0], "mode_hi": r["mode_ci95"][1]})

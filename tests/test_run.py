@@ -503,6 +503,39 @@ def test_the_comparison_of_single_seed_runs_by_hand(full_run, tmp_path, capsys):
     assert len(err) == 1 and "has seed 1 twice" in err[0]
 
 
+def test_the_comparison_counts_wall_clock_only_where_it_was_measured(full_run, tmp_path, capsys):
+    """Wall-clock to 80 %: launch to the first 80 % window (the time before the first chunk is the
+    launch time minus the chunks' clock), censored at launch-to-end for a seed that never got there,
+    and left out for a run with a shared_machine.txt (which compare.md quotes); the independent
+    agent's ratio over it is a lower bound."""
+    from experiments import compare
+
+    runs = tmp_path / "hill"
+    _as_seed(full_run, runs / "kmeans_k4_s0", 0, [(60, 0.9), (60, 0.9), (60, 0.9)])  # 80 % at chunk 2
+    _as_seed(full_run, runs / "kmeans_k4_s1", 1, [(60, 0.9), (60, 0.9)])
+    _as_seed(full_run, runs / "independent_s0", 0, [(60, 0.0), (60, 0.1)])  # never
+    for name, launch in (("kmeans_k4_s0", 603.0), ("kmeans_k4_s1", 5.0), ("independent_s0", 1800.0)):
+        with open(runs / name / "eval.json") as f:
+            ev = json.load(f)
+        ev["launch_to_train_end_s"] = launch
+        with open(runs / name / "eval.json", "w") as f:
+            json.dump(ev, f)
+    (runs / "kmeans_k4_s1" / "shared_machine.txt").write_text("a test run beside it, 04:01-04:10\n")
+    out = tmp_path / "cmp"
+    assert compare.main([str(runs), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    # seed 0: 600 s before its first chunk (603 - 3 s of chunks), 80 % at the end of chunk 2: 602 s
+    assert "| kmeans_k4 | 1 of 2 (1 shared) | 10.0 min | 2.99 (95 % interval" in text
+    assert "1 of 1 numerator seeds censored: a lower bound" in text
+    assert "| independent | 1 of 1 | 30.0 min (1 censored) | – |" in text
+    assert "| 10.0 min |" in text and "| ≥ 30.0 min (never reached) |" in text and "| – (shared) |" in text
+    assert "- kmeans_k4_s1: a test run beside it, 04:01-04:10" in text
+    with open(out / "seeds.csv") as f:
+        got = {r["run"]: (r["wall_to_80_s"], r["wall_censored"], r["clock"]) for r in csv.DictReader(f)}
+    assert got == {"kmeans_k4_s0": ("602.0", "False", "idle"), "kmeans_k4_s1": ("", "", "shared"),
+                   "independent_s0": ("1800.0", "True", "idle")}
+
+
 SHORT = ["skirmish", "--preset", "smoke", "--battles", "8", "--total-steps", "384", "--updates-per-chunk", "2",
          "--set", "n_steps=4", "--set", "n_minibatches=2", "--set", "env.sim.frame_skip=64", "--eval-episodes", "4",
          "--target-win-rate", "2", "--no-gif"]  # episodes of a few decisions: every chunk ends some
