@@ -74,10 +74,10 @@ def seed_row(run_dir: str) -> dict:
     if os.path.exists(shared_path):
         with open(shared_path) as f:
             shared = " ".join(f.read().split()) or "(no reason given)"
-    clock = "resumed" if row["resumed"] else "shared" if shared else "idle"
+    # "unrecorded": an eval.json from before launch_to_train_end_s was written
+    clock = ("resumed" if row["resumed"] else "shared" if shared
+             else "unrecorded" if not math.isfinite(row["launch_to_train_end_s"]) else "idle")
     wall = None
-    if clock == "idle" and not math.isfinite(row["launch_to_train_end_s"]):
-        clock = "unrecorded"  # eval.json from before launch_to_train_end_s was written
     if clock == "idle":
         hit = row["wall_to_80_s"]
         wall = (stats.Censored(float(hit), False) if math.isfinite(hit)
@@ -155,18 +155,36 @@ def config_summary(name: str, rows: list[dict], reference: list[dict] | None) ->
     }
 
 
-def _episodes_cell(c: stats.Censored | None) -> str:
+def _episodes(value: float) -> str:
+    return f"{value:,.0f}"
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:,.1f} min"
+
+
+def _censored_cell(c: stats.Censored | None, fmt=_episodes) -> str:
     if c is None:
         return "–"
-    return f"≥ {c.value:,.0f} (never reached)" if c.censored else f"{c.value:,.0f}"
+    return f"≥ {fmt(c.value)} (never reached)" if c.censored else fmt(c.value)
+
+
+def _mean_and_ratio(values: list[stats.Censored], ref: list[stats.Censored] | None, fmt) -> tuple[str, str]:
+    """The cells 'mean ± SD (n censored)' of one configuration's seeds and the reference's bootstrap
+    ratio over them ('–' without a reference)."""
+    import numpy as np
+
+    sd = stats.sample_sd([x.value for x in values])
+    cens = sum(x.censored for x in values)
+    mean = (f"{fmt(float(np.mean([x.value for x in values])))}{f' ± {fmt(sd)}' if math.isfinite(sd) else ''}"
+            f"{f' ({cens} censored)' if cens else ''}")
+    return mean, stats.bootstrap_ratio(ref, values).text() if ref else "–"
 
 
 def mode_table(groups: dict[str, list[dict]], reference: str) -> str:
     """Per configuration whose every seed made periodic mode checks: the training episodes until
     the mode first won 80 % of a check (censored seeds at their lower bound), with the reference's
     ratio over it; '' when no configuration has them."""
-    import numpy as np
-
     have = {n: rows for n, rows in groups.items() if all(r["mode_to80"] is not None for r in rows)}
     if not have:
         return ""
@@ -178,18 +196,9 @@ def mode_table(groups: dict[str, list[dict]], reference: str) -> str:
             "interval) |\n|---|---|---|---|---|\n")
     for name, rows in have.items():
         c = [r["mode_to80"] for r in rows]
-        sd = stats.sample_sd([x.value for x in c])
-        sd_text = f" ± {sd:,.0f}" if math.isfinite(sd) else ""
-        cens = sum(x.censored for x in c)
-        ratio = stats.bootstrap_ratio([r["mode_to80"] for r in ref], c).text() if ref and ref is not rows else "–"
-        mean = float(np.mean([x.value for x in c]))
-        text += (f"| {name} | {len(rows)} | {sum(not x.censored for x in c)} | {mean:,.0f}"
-                 f"{sd_text}{f' ({cens} censored)' if cens else ''} | {ratio} |\n")
+        mean, ratio = _mean_and_ratio(c, [r["mode_to80"] for r in ref] if ref and ref is not rows else None, _episodes)
+        text += f"| {name} | {len(rows)} | {sum(not x.censored for x in c)} | {mean} | {ratio} |\n"
     return text
-
-
-def _minutes(seconds: float) -> str:
-    return f"{seconds / 60:,.1f} min"
 
 
 def wall_table(groups: dict[str, list[dict]], reference: str) -> str:
@@ -206,28 +215,21 @@ def wall_table(groups: dict[str, list[dict]], reference: str) -> str:
             f"| configuration | seeds with a measured clock | wall-clock to 80 %, mean ± SD | {reference} ÷ this "
             "(bootstrap 95 % interval) | decisions/s a chunk, median |\n|---|---|---|---|---|\n")
     for name, rows in groups.items():
-        w = [r["wall_to80"] for r in rows if r["wall_to80"] is not None]
+        measured = [r for r in rows if r["wall_to80"] is not None]
         why = [r["clock"] for r in rows if r["wall_to80"] is None]
         note = ", ".join(f"{why.count(c)} {c}" for c in ("resumed", "shared", "unrecorded") if why.count(c))
-        if not w:
-            text += f"| {name} | 0 of {len(rows)} ({note}) | – | – | – |\n"
+        seeds = f"{len(measured)} of {len(rows)}{f' ({note})' if note else ''}"
+        if not measured:
+            text += f"| {name} | {seeds} | – | – | – |\n"
             continue
-        rate = float(np.median([r["median_steps_per_s"] for r in rows if r["wall_to80"] is not None]))
-        sd = stats.sample_sd([x.value for x in w])
-        cens = sum(x.censored for x in w)
-        mean = _minutes(float(np.mean([x.value for x in w])))
-        spread = f" ± {_minutes(sd)}" if math.isfinite(sd) else ""
-        ratio = stats.bootstrap_ratio(ref, w).text() if ref and name != reference else "–"
-        text += (f"| {name} | {len(w)} of {len(rows)}{f' ({note})' if note else ''} | {mean}{spread}"
-                 f"{f' ({cens} censored)' if cens else ''} | {ratio} | {rate:,.0f} |\n")
+        mean, ratio = _mean_and_ratio([r["wall_to80"] for r in measured], ref if name != reference else None, _minutes)
+        rate = float(np.median([r["median_steps_per_s"] for r in measured]))
+        text += f"| {name} | {seeds} | {mean} | {ratio} | {rate:,.0f} |\n"
     return text
 
 
 def _wall_cell(r: dict) -> str:
-    if r["wall_to80"] is None:
-        return f"– ({r['clock']})"
-    c = r["wall_to80"]
-    return f"≥ {_minutes(c.value)} (never reached)" if c.censored else _minutes(c.value)
+    return f"– ({r['clock']})" if r["wall_to80"] is None else _censored_cell(r["wall_to80"], _minutes)
 
 
 def markdown(groups: dict[str, list[dict]], summaries_: list[dict], reference: str) -> str:
@@ -251,7 +253,7 @@ def markdown(groups: dict[str, list[dict]], summaries_: list[dict], reference: s
         for r in sorted(rows, key=lambda r: r["seed"]):
             lo, hi = r["mode_ci95"]
             text += (f"| {r['run']} | {name} | {r['seed']} | {r['decisions']:,} | {r['stopped']} | "
-                     f"{r['train_episodes']:,.0f} | {_episodes_cell(r['to80'])} | {_episodes_cell(r['mode_to80'])} | "
+                     f"{r['train_episodes']:,.0f} | {_censored_cell(r['to80'])} | {_censored_cell(r['mode_to80'])} | "
                      f"{_wall_cell(r)} | "
                      f"{r['mode']:.3f} ({lo:.3f}–{hi:.3f}) | {r['sampled']:.3f} |\n")
     shared = [(r["run"], r["shared"]) for rows in groups.values() for r in rows if r["shared"]]
