@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         if distributed.is_primary():
             runs.check_writable(out)
             resume = runs.prepare_run_dir(out, config_to_dict(cfg), args.resume)
-            runs.write_launch(out, dist.num_processes)
+            runs.write_launch(out, dist.num_processes, devices)
         distributed.check_shared_dir(out)  # a hang otherwise, at the first checkpoint
         if resume and os.path.exists(os.path.join(out, "metrics.csv")):
             runs.read_metrics(out)  # garbled rows stop the run here, before anything compiles

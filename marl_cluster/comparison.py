@@ -9,10 +9,13 @@ mean episodes to 80 % (the independent agent's, by default) over its own, with a
 interval over seeds (`stats.bootstrap_ratio`). Figure 3 against episodes, a thin line per seed.
 
 Wall-clock to 80 % (launch to the first 80 % window, compiles and mode checks included) counts only
-for a seed whose clock is a measurement: one launch (a resumed run's clock restarts), on a machine
+for a seed whose clock is a measurement: launched once, or resumed with every launch recorded in
+launch.json (its clock is then summed over the launches, `summaries.run_clock`), on one machine that
 nothing else used. A run that shared the machine says so in a file `shared_machine.txt` in its
 directory (one line: what ran beside it, and when), written by whoever knows; its wall-clock is then
-left out, and the tables say how many seeds each figure rests on.
+left out, and the tables say how many seeds each figure rests on. Clocks from different machines
+(`runs.run_machine`: recorded in launch.json, or by hand in machine.txt) are never averaged or set
+in one ratio: each machine has its own wall-clock table.
 
 Why per-seed directories and not a sweep's vmapped seeds: each seed resumes on its own, and each is
 exactly the default command's run (`python -m experiments.run MAP --seed N ...`).
@@ -61,9 +64,12 @@ def seed_row(run_dir: str) -> dict:
     """One run as a row: `summaries.run_row`'s columns plus its configuration's name, its
     decomposition and k, the episodes it trained on, its episodes to 80 % as a `stats.Censored`
     (`to80`), and its wall-clock to 80 % in seconds (`wall_to80`: a `stats.Censored`, censored at
-    launch-to-end for a seed that never got there; None when `clock` is not "idle" but "resumed",
-    "shared", with `shared` the reason read from SHARED, or "unrecorded")."""
-    from marl_cluster.runs import load_config, read_metrics
+    launch-to-end for a seed that never got there, and summed over its launches where it was
+    resumed (`summaries.run_clock`); None when `clock` is not "idle" but "resumed" (launches not
+    recorded), "machines differ" (launches on two machines), "shared", with `shared` the reason
+    read from SHARED, or "unrecorded"), and the machine it was launched on (`machine`, '' where
+    unrecorded)."""
+    from marl_cluster.runs import load_config, read_metrics, run_machine
 
     row = summaries.run_row(run_dir)
     cfg = load_config(run_dir)
@@ -74,9 +80,10 @@ def seed_row(run_dir: str) -> dict:
     if os.path.exists(shared_path):
         with open(shared_path) as f:
             shared = " ".join(f.read().split()) or "(no reason given)"
-    # "unrecorded": an eval.json from before launch_to_train_end_s was written
-    clock = ("resumed" if row["resumed"] else "shared" if shared
-             else "unrecorded" if not math.isfinite(row["launch_to_train_end_s"]) else "idle")
+    # "resumed": launches that were not recorded (summaries.run_clock); "unrecorded": an eval.json
+    # from before launch_to_train_end_s was written
+    clock = ("resumed" if row["resumed"] and not row["launches"] else "machines differ" if len(row["machines"]) > 1
+             else "shared" if shared else "unrecorded" if not math.isfinite(row["launch_to_train_end_s"]) else "idle")
     wall = None
     if clock == "idle":
         hit = row["wall_to_80_s"]
@@ -85,7 +92,8 @@ def seed_row(run_dir: str) -> dict:
     row.update(config=config_name(run_dir), decomposition=cfg.env.decomposition, k=cfg.env.k,
                train_episodes=episodes, to80=stats.censored_episodes(reached if math.isfinite(reached) else None,
                                                                     episodes),
-               mode_to80=mode_episodes_to(run_dir, 0.8, episodes), clock=clock, shared=shared, wall_to80=wall)
+               mode_to80=mode_episodes_to(run_dir, 0.8, episodes), clock=clock, shared=shared, wall_to80=wall,
+               machine=row["machines"][0] if row["machines"] else run_machine(run_dir))
     return row
 
 
@@ -205,31 +213,51 @@ def wall_table(groups: dict[str, list[dict]], reference: str) -> str:
     """Per configuration: wall-clock from launch to 80 % over the seeds whose clock is a measurement
     (mean ± SD; a seed that never got there at its launch-to-end, a lower bound), the reference's
     ratio over it with its bootstrap interval, and the median over the same seeds of each one's
-    median decisions/s a chunk."""
+    median decisions/s a chunk. One table per machine the measured clocks come from, so that no
+    mean or ratio mixes machines."""
     import numpy as np
 
-    ref = [r["wall_to80"] for r in groups.get(reference, []) if r["wall_to80"] is not None]
+    measured = [r for rows in groups.values() for r in rows if r["wall_to80"] is not None]
+    machines = list(dict.fromkeys(r["machine"] for r in measured)) or [""]
     text = ("\nWall-clock: launch to the first 80 % window (compiles and mode checks included), over the seeds "
             f"whose clock is a measurement: one launch, nothing else on the machine (a run that shared it has a "
-            f"`{SHARED}` saying what and when).\n\n"
-            f"| configuration | seeds with a measured clock | wall-clock to 80 %, mean ± SD | {reference} ÷ this "
-            "(bootstrap 95 % interval) | decisions/s a chunk, median |\n|---|---|---|---|---|\n")
-    for name, rows in groups.items():
-        measured = [r for r in rows if r["wall_to80"] is not None]
-        why = [r["clock"] for r in rows if r["wall_to80"] is None]
-        note = ", ".join(f"{why.count(c)} {c}" for c in ("resumed", "shared", "unrecorded") if why.count(c))
-        seeds = f"{len(measured)} of {len(rows)}{f' ({note})' if note else ''}"
-        if not measured:
-            text += f"| {name} | {seeds} | – | – | – |\n"
-            continue
-        mean, ratio = _mean_and_ratio([r["wall_to80"] for r in measured], ref if name != reference else None, _minutes)
-        rate = float(np.median([r["median_steps_per_s"] for r in measured]))
-        text += f"| {name} | {seeds} | {mean} | {ratio} | {rate:,.0f} |\n"
+            f"`{SHARED}` saying what and when)")
+    text += (f", all on {machines[0] or 'an unrecorded machine'}.\n" if len(machines) == 1 else
+             f", on {len(machines)} machines: a table for each, since a clock from one is no measure of another.\n")
+    for m in machines:
+        if len(machines) > 1:
+            text += f"\nOn {m or 'an unrecorded machine'}:\n"
+
+        def here(r: dict, m: str = m) -> bool:
+            return r["wall_to80"] is not None and r["machine"] == m
+
+        ref = [r["wall_to80"] for r in groups.get(reference, []) if here(r)]
+        text += (f"\n| configuration | seeds with a measured clock | wall-clock to 80 %, mean ± SD | {reference} ÷ "
+                 "this (bootstrap 95 % interval) | decisions/s a chunk, median |\n|---|---|---|---|---|\n")
+        for name, rows in groups.items():
+            mine = [r for r in rows if here(r)]
+            why = ["elsewhere" if r["wall_to80"] is not None else r["clock"] for r in rows if not here(r)]
+            why += ["summed" for r in mine if r["launches"] > 1]
+            words = {"elsewhere": "on another machine", "machines differ": "resumed on another machine",
+                     "summed": "summed over its launches"}
+            note = ", ".join(f"{why.count(c)} {words.get(c, c)}" for c in
+                             ("summed", "resumed", "machines differ", "shared", "unrecorded", "elsewhere")
+                             if why.count(c))
+            seeds = f"{len(mine)} of {len(rows)}{f' ({note})' if note else ''}"
+            if not mine:
+                text += f"| {name} | {seeds} | – | – | – |\n"
+                continue
+            mean, ratio = _mean_and_ratio([r["wall_to80"] for r in mine], ref if name != reference else None,
+                                          _minutes)
+            rate = float(np.median([r["median_steps_per_s"] for r in mine]))
+            text += f"| {name} | {seeds} | {mean} | {ratio} | {rate:,.0f} |\n"
     return text
 
 
 def _wall_cell(r: dict) -> str:
-    return f"– ({r['clock']})" if r["wall_to80"] is None else _censored_cell(r["wall_to80"], _minutes)
+    if r["wall_to80"] is None:
+        return f"– ({r['clock']})"
+    return _censored_cell(r["wall_to80"], _minutes) + (f" ({r['launches']} launches)" if r["launches"] > 1 else "")
 
 
 def markdown(groups: dict[str, list[dict]], summaries_: list[dict], reference: str) -> str:
@@ -265,7 +293,8 @@ def markdown(groups: dict[str, list[dict]], summaries_: list[dict], reference: s
 
 SEED_COLUMNS = ["run", "config", "decomposition", "k", "seed", "decisions", "stopped", "train_episodes",
                 "episodes_to_80", "censored", "mode_episodes_to_80", "mode_censored",
-                "wall_to_80_s", "wall_censored", "clock", "median_steps_per_s", "mode", "mode_lo", "mode_hi", "sampled"]
+                "wall_to_80_s", "wall_censored", "clock", "launches", "machine", "median_steps_per_s",
+                "mode", "mode_lo", "mode_hi", "sampled"]
 
 
 def write_seed_csv(groups: dict[str, list[dict]], path: str) -> None:

@@ -173,9 +173,15 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
     bar = tqdm(total=cfg.n_chunks * steps_per_chunk, initial=done_chunks * steps_per_chunk, unit="step",
                unit_scale=True, dynamic_ncols=True, desc=cfg.env.sim.map, disable=not primary)
     t0 = time.perf_counter()
+    if primary and opts.launched_at is not None:
+        runs.record_launch(out, opts.launched_at, time.time(), start_update, devices)
     stop_checks = []  # the mode evaluations a solved-looking chunk triggered (RunOptions.stop_check_episodes)
     status = "budget spent" if opts.max_chunks is None else "paused"
     last = cfg.n_chunks if opts.max_chunks is None else min(cfg.n_chunks, done_chunks + opts.max_chunks)
+    if opts.resume and opts.max_episodes is not None and episodes.min() >= opts.max_episodes:
+        # the budget was met at the checkpoint: the run had stopped there and was interrupted
+        # before its evaluation, so it trains nothing more (an uninterrupted run trained no more)
+        status, last = "episode budget", done_chunks
     for c in range(done_chunks, last):
         tc = time.perf_counter()
         try:

@@ -245,11 +245,60 @@ def check_launch(out: str, processes: int, resume: bool) -> None:
             raise ValueError(f"--resume: {out} was started on {was} processes; resume it on {was}, not {processes}")
 
 
-def write_launch(out: str, processes: int) -> None:
-    """launch.json, the first time the run starts."""
+MACHINE = "machine.txt"  # in a run directory: its launch's machine, by hand, for runs whose launch.json lacks it
+
+
+def machine(devices=None) -> str:
+    """This machine in a few words, so that wall-clocks from different machines are never set side
+    by side: the CPU's model name, the CPUs this process may use and, when `devices` (JAX devices)
+    are accelerators, their count and kind; e.g. 'AMD EPYC (2 CPUs)' or 'AMD EPYC (16 CPUs), 1 ×
+    NVIDIA H100 80GB HBM3'."""
+    import platform
+
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+    except OSError:  # not Linux
+        pass
+    model = " ".join((model or platform.processor() or platform.machine() or "unknown CPU").split())
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    text = f"{model} ({cpus} CPUs)"
+    accelerators = [d for d in devices or () if d.platform != "cpu"]
+    if accelerators:
+        text += f", {len(accelerators)} × {accelerators[0].device_kind}"
+    return text
+
+
+def run_machine(run_dir: str) -> str:
+    """The machine a run was launched on: launch.json's `machine`, else the line of MACHINE (written
+    by whoever knows, for a run from before launch.json recorded it), else ''."""
+    launch = os.path.join(run_dir, "launch.json")
+    held = read_json(launch).get("machine", "") if os.path.exists(launch) else ""
+    if not held and os.path.exists(os.path.join(run_dir, MACHINE)):
+        with open(os.path.join(run_dir, MACHINE)) as f:
+            held = " ".join(f.read().split())
+    return held if isinstance(held, str) else ""
+
+
+def write_launch(out: str, processes: int, devices=None) -> None:
+    """launch.json, the first time the run starts: the process count and the machine (`machine`)."""
     path = os.path.join(out, "launch.json")
     if not os.path.exists(path):
-        write_json(path, {"processes": processes}, indent=None)
+        write_json(path, {"processes": processes, "machine": machine(devices)}, indent=None)
+
+
+def record_launch(out: str, launched_at: float, chunks_start: float, from_update: int, devices=None) -> None:
+    """Add this launch to launch.json's `launches`: when the process started (`launched_at`, epoch
+    seconds), when its chunks' clock (metrics.csv `wall_s`) started (`chunks_start`), the update it
+    starts from and its machine. With every launch recorded, a resumed run's wall-clock is still a
+    measurement (`summaries.run_clock`)."""
+    path = os.path.join(out, "launch.json")
+    held = read_json(path) if os.path.exists(path) else {}
+    held.setdefault("launches", []).append({
+        "launched_at": round(launched_at, 3), "chunks_start": round(chunks_start, 3),
+        "from_update": int(from_update), "machine": machine(devices)})
+    write_json(path, held, indent=None)
 
 
 # ---------------------------------------------------------------------- reading a run back

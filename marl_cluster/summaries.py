@@ -9,6 +9,7 @@ Win rates and returns are each seed's over its latest >= 100 episodes at each ch
 from __future__ import annotations
 
 import csv
+import math
 import os
 
 TARGET = 0.8  # the win rate whose first crossing the summary times
@@ -226,16 +227,66 @@ def plot_vs_k(summary: list[dict], scripted: dict | None, path: str, map_name: s
 
 
 # ---------------------------------------------------------------------- single runs (acceptance)
+def _restarts(rows: list[dict]) -> bool:
+    """Whether the chunks' clock falls back somewhere in `rows`: a launch after the first."""
+    walls = [r["wall_s"] for r in sorted(rows, key=lambda r: r["env_steps"])]
+    return any(b < a for a, b in zip(walls, walls[1:]))
+
+
+def run_clock(run_dir: str, rows: list[dict], launch_to_end: float) -> dict:
+    """A run's wall-clock, from its first launch, as if it had never been interrupted: `at(row)`
+    gives the seconds to the end of a metrics row's chunk, `to_end` to the end of training
+    (`launch_to_end`: eval.json's `launch_to_train_end_s`, the last launch's), `launches` how many
+    launches wrote rows (0 when launch.json does not record them) and `machines` theirs.
+
+    With launch records (`runs.record_launch`) each row belongs to the last launch that started
+    below its update (a resume drops the rows past its checkpoint, so no earlier launch's row is
+    left there). The clock is the first launch's time before its chunks (imports, compiles), then
+    each launch's chunks in turn; what an interrupted launch did after its last kept row, and every
+    later launch's time before its chunks, are not counted: they are the interruption's cost, not
+    the run's. Without records only one launch's clock can be read: NaN where the chunks' clock
+    restarts, and otherwise the time before the first chunk is the launch time minus the chunks'."""
+    from marl_cluster.runs import read_json
+
+    nan = float("nan")
+    path = os.path.join(run_dir, "launch.json")
+    launches = read_json(path).get("launches", []) if os.path.exists(path) else []
+    if not rows:
+        return {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": []}
+    if not launches or launches[0]["from_update"] != 0:
+        if _restarts(rows):
+            return {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": []}
+        before = launch_to_end - max(r["wall_s"] for r in rows)
+        return {"at": lambda r: r["wall_s"] + before, "to_end": launch_to_end, "launches": 0, "machines": []}
+
+    def owner(update: int) -> int:
+        return max(i for i, launch in enumerate(launches) if launch["from_update"] < update)
+
+    used = sorted({owner(int(r["update"])) for r in rows})
+    spent = {i: max(r["wall_s"] for r in rows if owner(int(r["update"])) == i) for i in used}
+    offset, start = {}, launches[0]["chunks_start"] - launches[0]["launched_at"]
+    for i in used:  # the seconds before launch i's chunks, on the uninterrupted clock
+        offset[i], start = start, start + spent[i]
+    last = launches[used[-1]]
+    # the last launch's training ran on after its last row (the stop rule's checks): eval.json says how long
+    tail = launch_to_end - (last["chunks_start"] - last["launched_at"]) - spent[used[-1]]
+    return {"at": lambda r: offset[owner(int(r["update"]))] + r["wall_s"],
+            "to_end": offset[used[-1]] + spent[used[-1]] + max(tail, 0.0) if math.isfinite(tail) else nan,
+            "launches": len(used), "machines": list(dict.fromkeys(launches[i]["machine"] for i in used))}
+
+
 def run_row(run_dir: str) -> dict:
     """One finished `experiments.run` directory (one seed) as a row of the acceptance table: its map
     and seed, decisions, episodes and wall-clock to the first 80 % training window, how it stopped,
     launch to the end of training, its evaluation by the mode and sampled (eval.json), and the median
     of its chunks' decisions/s (metrics.csv `steps_per_s`), which says how fast the machine ran it.
 
-    A run continued with `--resume` has no launch-to-end wall-clock: each launch restarts the
-    chunks' clock (`wall_s` falls back in metrics.csv) and eval.json's launch time is the last
-    launch's. Its wall-clock columns are NaN and `resumed` is True; its decisions, episodes and
-    evaluation stand, since a resume is bit-exact."""
+    A run continued with `--resume` restarts the chunks' clock at each launch (`wall_s` falls back
+    in metrics.csv), and eval.json's launch time is the last launch's. Where launch.json records
+    every launch (`runs.record_launch`), its clock is summed over them (`run_clock`) and
+    `launches` says how many there were; where it does not (runs from before the records), its
+    wall-clock columns are NaN and `resumed` is True. Its decisions, episodes and evaluation
+    stand either way, since a resume is bit-exact."""
     import numpy as np
 
     from marl_cluster.metrics import over_last_episodes
@@ -247,18 +298,14 @@ def run_row(run_dir: str) -> dict:
     rows = over_last_episodes(read_metrics(run_dir))
     ev = read_json(os.path.join(run_dir, "eval.json"))
     _, hit, episodes = first_crossing(rows)
-    launch = ev.get("launch_to_train_end_s", float("nan"))
-    # the time before the first chunk (imports, compiles) is launch minus the chunks' own clock
-    before = launch - max(r["wall_s"] for r in rows) if rows else float("nan")
-    walls = [r["wall_s"] for r in sorted(rows, key=lambda r: r["env_steps"])]
-    resumed = any(b < a for a, b in zip(walls, walls[1:]))
-    if resumed:
-        launch = before = float("nan")
+    clock = run_clock(run_dir, rows, ev.get("launch_to_train_end_s", float("nan")))
+    resumed = clock["launches"] > 1 or (clock["launches"] == 0 and _restarts(rows))
     return {
         "run": os.path.basename(os.path.normpath(run_dir)), "map": cfg.env.sim.map, "seed": cfg.seed,
         "decisions": int(max(r["env_steps"] for r in rows)), "stopped": ev.get("stopped", "?"),
         "decisions_to_80": hit["env_steps"] if hit else float("nan"), "episodes_to_80": episodes,
-        "wall_to_80_s": hit["wall_s"] + before if hit else float("nan"), "launch_to_train_end_s": launch,
+        "wall_to_80_s": clock["at"](hit) if hit else float("nan"), "launch_to_train_end_s": clock["to_end"],
+        "launches": clock["launches"], "machines": clock["machines"],
         "mode": ev["win_rate"], "mode_ci95": ev["win_rate_ci95"], "sampled": ev["sampled"]["win_rate"],
         "episodes": ev["episodes"], "actions": ev.get("actions", "mode"), "resumed": resumed,
         "median_steps_per_s": float(np.median([r["steps_per_s"] for r in rows])) if rows else float("nan"),
@@ -271,8 +318,12 @@ def _actions_note(row: dict) -> str:
 
 
 def _wall(row: dict, key: str) -> str:
-    """A wall-clock cell: seconds, or why there is none (a resumed run's clock restarted)."""
-    return "– (resumed)" if row.get("resumed") else f"{_fmt(row[key], '.0f')} s"
+    """A wall-clock cell: seconds (summed over the launches where there were several), or why there
+    is none (a resumed run whose launches were not recorded)."""
+    if row.get("resumed") and not math.isfinite(row[key]):
+        return "– (resumed)"
+    n = row.get("launches", 0)
+    return f"{_fmt(row[key], '.0f')} s{f' ({n} launches)' if n > 1 else ''}"
 
 
 def acceptance_table(run_rows: list[dict]) -> str:
@@ -298,7 +349,7 @@ def acceptance_table(run_rows: list[dict]) -> str:
         launch = np.array([r["launch_to_train_end_s"] for r in mine], float)
         timed = int(np.isfinite(launch).sum())
         median = float(np.nanmedian(launch)) if timed else float("nan")
-        over = "" if timed == len(mine) else f" (over the {timed} runs not resumed)"
+        over = "" if timed == len(mine) else f" (over the {timed} runs with a clock: the others resumed unrecorded)"
         text += (f"\n{m}: {wins} of {len(mine)} seeds win >= 90 % by the mode; median launch to the end of "
                  f"training {_fmt(median, '.0f')} s{over}.")
     return text + "\n"

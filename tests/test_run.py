@@ -78,6 +78,16 @@ def test_cli_writes_every_artefact(full_run):
     with open(os.path.join(full_run, "metrics.csv"), newline="") as f:
         chunks_s = float(list(csv.DictReader(f))[-1]["wall_s"])
     assert chunks_s < ev["launch_to_train_end_s"] < 600
+    # the machine it ran on, so that wall-clocks from two machines are never compared
+    from marl_cluster import runs
+
+    with open(os.path.join(full_run, "launch.json")) as f:
+        launch = json.load(f)
+    assert launch["processes"] == 1 and launch["machine"] == runs.machine() and launch["machine"].endswith(" CPUs)")
+    (only,) = launch["launches"]  # launched once, from update 0, its chunks' clock started after the launch
+    assert only["from_update"] == 0 and only["machine"] == runs.machine()
+    assert 0 < only["chunks_start"] - only["launched_at"] < ev["launch_to_train_end_s"]
+    assert runs.run_machine(full_run) == runs.machine()
 
 
 def test_eval_json_counts_agree_with_its_episodes(full_run):
@@ -424,15 +434,46 @@ def test_the_acceptance_table_reads_a_finished_run(full_run, tmp_path, capsys):
     assert len(err) == 1 and "holds no run" in err[0]
 
 
+def test_a_resumed_run_keeps_its_clock_where_its_launches_were_recorded(split_run, full_run):
+    """launch.json records each launch (when it started, when its chunks' clock started, the update
+    it resumed from, the machine), so the split run's clock is its first launch's time before its
+    chunks, then each launch's chunks in turn: the second launch's compile is the interruption's
+    cost and is not counted."""
+    from marl_cluster import runs, summaries
+
+    out, _ = split_run
+    with open(os.path.join(out, "launch.json")) as f:
+        first, second = json.load(f)["launches"]
+    assert (first["from_update"], second["from_update"]) == (0, 2)
+    assert first["machine"] == second["machine"] == runs.machine()
+    assert first["launched_at"] < first["chunks_start"] < second["launched_at"] < second["chunks_start"]
+    with open(os.path.join(out, "metrics.csv"), newline="") as f:  # update 2: first launch, 4: second
+        walls = [float(r["wall_s"]) for r in csv.DictReader(f)]
+    before = first["chunks_start"] - first["launched_at"]
+    row = summaries.run_row(out)
+    assert row["resumed"] and row["launches"] == 2 and row["machines"] == [runs.machine()]
+    clock = summaries.run_clock(out, runs.read_metrics(out), read_eval(out)["launch_to_train_end_s"])
+    got = [clock["at"](r) for r in sorted(runs.read_metrics(out), key=lambda r: r["update"])]
+    assert got == pytest.approx([before + walls[0], before + walls[0] + walls[1]], abs=1e-3)
+    # to the end of training: the second launch's own launch-to-end, less its time before its chunks
+    tail = read_eval(out)["launch_to_train_end_s"] - (second["chunks_start"] - second["launched_at"])
+    assert row["launch_to_train_end_s"] == pytest.approx(before + walls[0] + tail, abs=1e-3)
+    # one launch: the clock is the launch's own, as before the records
+    one = summaries.run_row(full_run)
+    assert one["launches"] == 1 and not one["resumed"]
+    assert one["launch_to_train_end_s"] == pytest.approx(read_eval(full_run)["launch_to_train_end_s"], abs=1e-3)
+
+
 def test_the_acceptance_table_gives_a_resumed_run_no_wall_clock(full_run, tmp_path, capsys):
     """A resumed run's chunk clock restarts (wall_s falls back in metrics.csv) and eval.json's
-    launch time is the last launch's, so its wall-clock cells say so and the map's median leaves
-    it out; its decisions and evaluation still count."""
+    launch time is the last launch's, so for a run whose launches were not recorded its wall-clock
+    cells say so and the map's median leaves it out; its decisions and evaluation still count."""
     from experiments import acceptance
     from marl_cluster import summaries
 
     run_dir = tmp_path / "resumed"
     shutil.copytree(full_run, run_dir)
+    (run_dir / "launch.json").write_text('{"processes": 1}')  # a run from before the launches were recorded
     path = run_dir / "metrics.csv"
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
@@ -448,7 +489,7 @@ def test_the_acceptance_table_gives_a_resumed_run_no_wall_clock(full_run, tmp_pa
     assert acceptance.main([full_run, str(run_dir)]) == 0
     text = capsys.readouterr().out
     assert "| resumed | hill | 0 | 192 |" in text and "– (resumed) | – (resumed)" in text
-    assert "(over the 1 runs not resumed)" in text
+    assert "(over the 1 runs with a clock: the others resumed unrecorded)" in text
 
 
 def _as_seed(full_run, run_dir, seed, chunks):
@@ -468,6 +509,12 @@ def _as_seed(full_run, run_dir, seed, chunks):
         for i, (episodes, win) in enumerate(chunks):
             w.writerow(dict(template, update=str(i + 1), env_steps=str(64 * (i + 1)), wall_s=str(i + 1.0),
                             episodes=str(episodes), win_rate=str(win)))
+    # launched once, its launch not recorded (as before launch.json's `launches`): its clock comes
+    # from eval.json's launch_to_train_end_s, which the tests set by hand
+    with open(run_dir / "launch.json") as f:
+        launch = json.load(f)
+    with open(run_dir / "launch.json", "w") as f:
+        json.dump({k: v for k, v in launch.items() if k != "launches"}, f)
 
 
 def test_the_comparison_of_single_seed_runs_by_hand(full_run, tmp_path, capsys):
@@ -507,8 +554,10 @@ def test_the_comparison_counts_wall_clock_only_where_it_was_measured(full_run, t
     """Wall-clock to 80 %: launch to the first 80 % window (the time before the first chunk is the
     launch time minus the chunks' clock), censored at launch-to-end for a seed that never got there,
     and left out for a run with a shared_machine.txt (which compare.md quotes); the independent
-    agent's ratio over it is a lower bound."""
+    agent's ratio over it is a lower bound; clocks from two machines each get their own table."""
     from experiments import compare
+    from marl_cluster import comparison, stats
+    from marl_cluster.runs import machine
 
     runs = tmp_path / "hill"
     _as_seed(full_run, runs / "kmeans_k4_s0", 0, [(60, 0.9), (60, 0.9), (60, 0.9)])  # 80 % at chunk 2
@@ -524,16 +573,60 @@ def test_the_comparison_counts_wall_clock_only_where_it_was_measured(full_run, t
     out = tmp_path / "cmp"
     assert compare.main([str(runs), "--out", str(out)]) == 0
     text = capsys.readouterr().out
+    here = machine()
     # seed 0: 600 s before its first chunk (603 - 3 s of chunks), 80 % at the end of chunk 2: 602 s
+    assert f"saying what and when), all on {here}.\n" in text
     assert "| kmeans_k4 | 1 of 2 (1 shared) | 10.0 min | 2.99 (95 % interval" in text
     assert "1 of 1 numerator seeds censored: a lower bound" in text
     assert "| independent | 1 of 1 | 30.0 min (1 censored) | – |" in text
     assert "| 10.0 min |" in text and "| ≥ 30.0 min (never reached) |" in text and "| – (shared) |" in text
     assert "- kmeans_k4_s1: a test run beside it, 04:01-04:10" in text
     with open(out / "seeds.csv") as f:
-        got = {r["run"]: (r["wall_to_80_s"], r["wall_censored"], r["clock"]) for r in csv.DictReader(f)}
-    assert got == {"kmeans_k4_s0": ("602.0", "False", "idle"), "kmeans_k4_s1": ("", "", "shared"),
-                   "independent_s0": ("1800.0", "True", "idle")}
+        got = {r["run"]: (r["wall_to_80_s"], r["wall_censored"], r["clock"], r["machine"]) for r in csv.DictReader(f)}
+    assert got == {"kmeans_k4_s0": ("602.0", "False", "idle", here), "kmeans_k4_s1": ("", "", "shared", here),
+                   "independent_s0": ("1800.0", "True", "idle", here)}
+
+    # a seed launched elsewhere (its machine written by hand: launch.json from before it was recorded)
+    # gets a table of its own; no mean or ratio mixes the two machines
+    _as_seed(full_run, runs / "kmeans_k4_s2", 2, [(60, 0.9), (60, 0.9)])
+    (runs / "kmeans_k4_s2" / "launch.json").write_text('{"processes": 1}')
+    (runs / "kmeans_k4_s2" / "machine.txt").write_text("  Intel Xeon at 2.0 GHz\n(2 CPUs)\n")
+    assert compare.main([str(runs)]) == 0
+    text = capsys.readouterr().out
+    assert "saying what and when), on 2 machines: a table for each" in text
+    mine, other = text.split(f"\nOn {here}:\n")[1].split("\nOn Intel Xeon at 2.0 GHz (2 CPUs):\n")
+    assert "| kmeans_k4 | 1 of 3 (1 shared, 1 on another machine) | 10.0 min | 2.99 (95 % interval" in mine
+    assert "| independent | 1 of 1 | 30.0 min (1 censored) | – |" in mine
+    # seed 2's launch is full_run's, its chunks' clock 2 s: 80 % at the end of chunk 2
+    launch = comparison.seed_row(str(runs / "kmeans_k4_s2"))["wall_to80"].value
+    assert f"| kmeans_k4 | 1 of 3 (1 shared, 1 on another machine) | {launch / 60:,.1f} min | – |" in other
+    assert "| independent | 0 of 1 (1 on another machine) | – | – | – |" in other
+
+    # a seed resumed once with both launches recorded: 10 s before its first chunks, chunks of 1 s
+    # (update 1) and 2 s (update 2, where it reaches 80 %), then a relaunch from update 2 whose own
+    # 30 s before its chunks are not counted: 12 s to 80 %, on this machine's clock
+    _as_seed(full_run, runs / "kmeans_k4_s3", 3, [(60, 0.9), (60, 0.9), (60, 0.9)])
+    path = runs / "kmeans_k4_s3" / "metrics.csv"
+    rows = list(csv.DictReader(open(path, newline="")))
+    rows[2]["wall_s"] = "1.0"  # the relaunch's clock
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    launches = [{"launched_at": 0.0, "chunks_start": 10.0, "from_update": 0, "machine": here},
+                {"launched_at": 100.0, "chunks_start": 130.0, "from_update": 2, "machine": here}]
+    (runs / "kmeans_k4_s3" / "launch.json").write_text(json.dumps({"processes": 1, "launches": launches}))
+    row = comparison.seed_row(str(runs / "kmeans_k4_s3"))
+    assert row["clock"] == "idle" and row["launches"] == 2 and row["wall_to80"] == stats.Censored(12.0, False)
+    assert compare.main([str(runs)]) == 0
+    text = capsys.readouterr().out
+    assert "| kmeans_k4 | 2 of 4 (1 summed over its launches, 1 shared, 1 on another machine) |" in text
+    assert "| 0.2 min (2 launches) |" in text
+    # the same launches on two machines: no clock
+    launches[1]["machine"] = "another machine"
+    (runs / "kmeans_k4_s3" / "launch.json").write_text(json.dumps({"processes": 1, "launches": launches}))
+    row = comparison.seed_row(str(runs / "kmeans_k4_s3"))
+    assert row["clock"] == "machines differ" and row["wall_to80"] is None
 
 
 SHORT = ["skirmish", "--preset", "smoke", "--battles", "8", "--total-steps", "384", "--updates-per-chunk", "2",
@@ -557,6 +650,14 @@ def test_the_episode_budget_stops_a_run_where_every_seed_has_had_it(tmp_path, ca
     episodes = np.zeros(1)
     run_loop._replay_window(metrics.WinWindow(1), episodes, str(out), int(rows[-2]["update"]))
     assert episodes[0] == done[-2]
+    # interrupted after its last checkpoint, before its evaluation: the resume trains no more chunk
+    first = read_eval(out)
+    os.remove(out / "eval.json")
+    before = (out / "metrics.csv").read_text()
+    assert run.main(SHORT + ["--max-episodes", "30", "--out", str(out), "--resume"]) == 0
+    assert last_json(capsys)["stopped"] == "episode budget"
+    assert (out / "metrics.csv").read_text() == before and read_eval(out)["stopped"] == "episode budget"
+    assert (read_eval(out)["win_rate"], read_eval(out)["sampled"]) == (first["win_rate"], first["sampled"])
     with pytest.raises(SystemExit):
         run.main(SHORT + ["--max-episodes", "0", "--out", str(tmp_path / "bad")])
     assert "--max-episodes must be >= 1, got 0" in capsys.readouterr().err

@@ -34,6 +34,9 @@ MODE_CHECK=${MODE_CHECK:-"--mode-check-every 5 --mode-check-episodes 200"}
 SEEDS=${SEEDS:-"0 1 2 3 4"}          # clustered configurations
 IND_SEEDS=${IND_SEEDS:-"0 1 2"}      # the independent agent (the issue allows 3 where 5 do not fit)
 IND_MAX_DECISIONS=${IND_MAX_DECISIONS:-1e6}
+# the independent agent's episode budget; by default 3x the clustered median episodes to 80 %,
+# read from the map's seeds.csv (pin it when seeds are added after the first independent seed ran)
+IND_MAX_EPISODES=${IND_MAX_EPISODES:-}
 
 keep() { python -m experiments.archive "$RUNS/$1" "$KEEP/$1"; }
 # (never over a file already there: a run that went on after it was kept has newer files)
@@ -81,7 +84,7 @@ comparison() {  # MAP CLUSTERED...: the clustered seeds, then the independent ag
     for s in $SEEDS; do one "$map" "$cfg" "$s" $f; done
   done
   python -m experiments.compare "$KEEP/$map" --out "$KEEP/$map/compare"
-  budget=$(ind_budget "$map"); f=$(flags independent)
+  budget=${IND_MAX_EPISODES:-$(ind_budget "$map")}; f=$(flags independent)
   for s in $IND_SEEDS; do
     one "$map" independent "$s" --total-steps "$IND_MAX_DECISIONS" --max-episodes "$budget" $f
   done
