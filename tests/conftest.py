@@ -67,5 +67,10 @@ def pytest_configure(config):
     import os
     import tempfile
 
-    jax.config.update("jax_compilation_cache_dir", os.path.join(tempfile.gettempdir(), "marl_cluster_jax_cache"))
+    cache = os.path.join(tempfile.gettempdir(), "marl_cluster_jax_cache")
+    jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # and the JAX processes the tests start (runs, distributed workers, run.sh's chain) inherit it:
+    # a repeated program then loads in about a second instead of compiling for 30-50 s
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", cache)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")

@@ -42,6 +42,7 @@ def test_bad_settings_are_refused_before_anything_runs(capsys):
         scale_out.measure("three", "/nonexistent", "t", "skirmish", 2, 1, 2, 60.0)
 
 
+@pytest.mark.bench
 @pytest.mark.slow  # three tiny training runs, each its own JAX process (~1-2 min on 2 cores)
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the two-process mode pins one process per core")
 def test_one_round_of_one_and_two_processes(capsys):

@@ -38,6 +38,7 @@ def test_count_ops_nested_scans_and_batched_dots():
     assert math.isfinite(dots)
 
 
+@pytest.mark.bench
 @pytest.mark.slow
 def test_profile_runs_and_its_parts_are_consistent():
     from benchmarks.update_profile import profile
