@@ -74,7 +74,13 @@ class Ratio:
     def text(self, digits: int = 2) -> str:
         """e.g. '2.10 (95 % interval 1.45-3.02; 1 of 5 numerator seeds censored: a lower bound)'."""
         f = f"{{:.{digits}f}}"
-        s = f"{f.format(self.point)} (95 % interval {f.format(self.lo)}–{f.format(self.hi)}"
+        if self.n_num == 1 and self.n_den == 1:  # nothing to resample: a zero-width interval would read as certainty
+            s = f"{f.format(self.point)} (one seed on each side: no interval"
+        else:
+            s = f"{f.format(self.point)} (95 % interval {f.format(self.lo)}–{f.format(self.hi)}"
+            for side, n in (("numerator", self.n_num), ("denominator", self.n_den)):
+                if n == 1:
+                    s += f", over the other side's seeds only (one {side} seed)"
         notes = []
         if self.censored_num:
             notes.append(f"{self.censored_num} of {self.n_num} numerator seeds censored")

@@ -541,6 +541,7 @@ def test_the_comparison_of_single_seed_runs_by_hand(full_run, tmp_path, capsys):
     assert s["ratio"].point == pytest.approx(200.0 / 110.0) and s["ratio"].lower_bound
     assert s["episodes_to_80_sd"] == pytest.approx(np.std([120.0, 100.0], ddof=1))
     assert "| kmeans_k4 | kmeans | " in text and "1.82 (95 % interval" in text and "a lower bound" in text
+    assert "seeds only (one numerator seed); 1 of 1 numerator seeds censored: a lower bound)" in text
     assert "≥ 200 (never reached)" in text
     for name in ("seeds.csv", "curves_episodes.png", "curves.png"):
         assert os.path.getsize(out / name) > 0, name
@@ -576,7 +577,7 @@ def test_the_comparison_counts_wall_clock_only_where_it_was_measured(full_run, t
     here = machine()
     # seed 0: 600 s before its first chunk (603 - 3 s of chunks), 80 % at the end of chunk 2: 602 s
     assert f"saying what and when), all on {here}.\n" in text
-    assert "| kmeans_k4 | 1 of 2 (1 shared) | 10.0 min | 2.99 (95 % interval" in text
+    assert "| kmeans_k4 | 1 of 2 (1 shared) | 10.0 min | 2.99 (one seed on each side: no interval" in text
     assert "1 of 1 numerator seeds censored: a lower bound" in text
     assert "| independent | 1 of 1 | 30.0 min (1 censored) | – |" in text
     assert "| 10.0 min |" in text and "| ≥ 30.0 min (never reached) |" in text and "| – (shared) |" in text
@@ -595,7 +596,7 @@ def test_the_comparison_counts_wall_clock_only_where_it_was_measured(full_run, t
     text = capsys.readouterr().out
     assert "saying what and when), on 2 machines: a table for each" in text
     mine, other = text.split(f"\nOn {here}:\n")[1].split("\nOn Intel Xeon at 2.0 GHz (2 CPUs):\n")
-    assert "| kmeans_k4 | 1 of 3 (1 shared, 1 on another machine) | 10.0 min | 2.99 (95 % interval" in mine
+    assert "| kmeans_k4 | 1 of 3 (1 shared, 1 on another machine) | 10.0 min | 2.99 (one seed on each side" in mine
     assert "| independent | 1 of 1 | 30.0 min (1 censored) | – |" in mine
     # seed 2's launch is full_run's, its chunks' clock 2 s: 80 % at the end of chunk 2
     launch = comparison.seed_row(str(runs / "kmeans_k4_s2"))["wall_to80"].value
@@ -706,7 +707,8 @@ def test_the_comparison_reads_the_periodic_mode_checks(full_run, tmp_path, capsy
     assert compare.main([str(runs), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "By the mode: training episodes" in text
-    assert "| kmeans_k4 | 1 | 1 | 120 | 1.67 (95 % interval" in text  # 200 (censored) / 120: a lower bound
+    # 200 (censored) / 120: a lower bound
+    assert "| kmeans_k4 | 1 | 1 | 120 | 1.67 (one seed on each side: no interval" in text
     with open(out / "seeds.csv") as f:
         got = {r["run"]: (r["mode_episodes_to_80"], r["mode_censored"]) for r in csv.DictReader(f)}
     assert got == {"kmeans_k4_s0": ("120.0", "False"), "independent_s0": ("200.0", "True")}

@@ -39,6 +39,12 @@ def test_bootstrap_ratio_of_means():
     # one seed on each side: no spread to resample
     one = stats.bootstrap_ratio([Censored(300.0, False)], [Censored(100.0, False)], n_boot=100)
     assert (one.point, one.lo, one.hi) == (3.0, 3.0, 3.0)
+    assert one.text() == "3.00 (one seed on each side: no interval)"
+    # one seed on one side: the interval is the other side's spread alone, and says so
+    half = stats.bootstrap_ratio([Censored(3000.0, False)], den, n_boot=500)
+    assert half.text().startswith("2.73 (95 % interval ") and half.text().endswith(
+        ", over the other side's seeds only (one numerator seed))")
+    assert ", over the other side's" not in r.text()
     # the same seeds give the same interval
     assert stats.bootstrap_ratio(num, den, n_boot=2000, seed=3) == stats.bootstrap_ratio(num, den, n_boot=2000, seed=3)
 
