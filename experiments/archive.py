@@ -1,5 +1,6 @@
-"""Copy the result files of a run or a sweep (JSON, CSV, Markdown, PNG; no checkpoints, no
-TensorBoard events) into another directory, keeping the layout: how a long run's numbers reach
+"""Copy the result files of a run or a sweep (JSON, CSV, Markdown, PNG, and the clock's
+notes shared_machine.txt and machine.txt; no checkpoints, no TensorBoard events) into another
+directory, keeping the layout: how a long run's numbers reach
 `docs/results/` as soon as it ends, and how a grid goes on on a new machine.
 
     python -m experiments.archive /work/runs/i14/tune_hill docs/results/i14/tune_hill   # keep the results

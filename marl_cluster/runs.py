@@ -19,6 +19,9 @@ import sys
 #: What a run or sweep directory keeps besides its checkpoints and TensorBoard events: the files
 #: every quoted number is computed from, small enough to commit (`experiments.archive`).
 RESULT_SUFFIXES = (".json", ".csv", ".md", ".png")
+#: and the notes written by hand that decide whether a run's clock is a measurement (its machine, and
+#: what shared it: `comparison.SHARED`), which the suffixes above would leave behind
+RESULT_NAMES = ("machine.txt", "shared_machine.txt")
 #: Sub-directories that are never copied: the weights and the TensorBoard events.
 HEAVY_DIRS = ("checkpoints", "tb")
 
@@ -38,7 +41,7 @@ def copy_results(src: str, dst: str, keep_existing: bool = False) -> list[str]:
     for root, dirs, files in os.walk(src):
         dirs[:] = sorted(d for d in dirs if d not in HEAVY_DIRS)
         for name in sorted(files):
-            if not name.endswith(RESULT_SUFFIXES) or name.endswith(".tmp"):
+            if not (name.endswith(RESULT_SUFFIXES) or name in RESULT_NAMES) or name.endswith(".tmp"):
                 continue
             rel = os.path.relpath(os.path.join(root, name), src)
             target = os.path.join(dst, rel)

@@ -222,8 +222,9 @@ def test_sweep_over_a_garbled_sweep_json(capsys, tmp_path):
 
 
 def test_archive_keeps_the_result_files_and_restores_them(capsys, tmp_path):
-    """experiments.archive copies JSON, CSV, Markdown and PNG files with their layout, never
-    checkpoints, TensorBoard events, logs or half-written files; the copy read back as a sweep is the
+    """experiments.archive copies JSON, CSV, Markdown and PNG files and the clock's notes
+    (shared_machine.txt, machine.txt) with their layout, never checkpoints, TensorBoard events, logs,
+    other text or half-written files; the copy read back as a sweep is the
     same sweep with the same finished configuration."""
     from experiments import archive
 
@@ -231,17 +232,18 @@ def test_archive_keeps_the_result_files_and_restores_them(capsys, tmp_path):
     src.mkdir(parents=True)
     configs = fake_sweep(src, ",".join(metrics.COLUMNS) + "\n")
     run_dir = src / "kmeans_k2"
-    for name in ("eval.json", "config.json", "curves.png", "train.log", "eval.json.tmp"):
+    for name in ("eval.json", "config.json", "curves.png", "train.log", "eval.json.tmp", "shared_machine.txt",
+                 "notes.txt"):
         (run_dir / name).write_text("x")
     for heavy in ("checkpoints/latest/64", "tb"):
         (run_dir / heavy).mkdir(parents=True)
         (run_dir / heavy / "data.json").write_text("{}")
     dst = tmp_path / "docs" / "sk"
     assert archive.main([str(src), str(dst)]) == 0
-    assert "7 result files copied" in capsys.readouterr().err
+    assert "8 result files copied" in capsys.readouterr().err
     got = sorted(str(p.relative_to(dst)) for p in dst.rglob("*") if p.is_file())
     assert got == ["kmeans_k2/config.json", "kmeans_k2/curves.png", "kmeans_k2/eval.json", "kmeans_k2/metrics.csv",
-                   "kmeans_k2/sweep_run.json", "summary.csv", "sweep.json"]
+                   "kmeans_k2/shared_machine.txt", "kmeans_k2/sweep_run.json", "summary.csv", "sweep.json"]
     assert runs.read_json(str(dst / "sweep.json"))["configurations"] == configs
     assert archive.main([str(dst), str(tmp_path / "restored")]) == 0  # and back: the same files
     capsys.readouterr()
