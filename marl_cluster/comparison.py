@@ -28,10 +28,10 @@ import math
 import os
 import re
 
-from marl_cluster import stats, summaries
+from marl_cluster import runs, stats, summaries
 
 REFERENCE = "independent"  # the configuration whose episodes are the ratio's numerator
-SHARED = "shared_machine.txt"  # in a run directory: its wall-clock is no measurement (what shared the machine)
+SHARED = runs.SHARED  # in a run directory: its wall-clock is no measurement (what shared the machine)
 _SEED_SUFFIX = re.compile(r"^(?P<config>.+)_s(?P<seed>\d+)$")
 
 

@@ -19,9 +19,12 @@ import sys
 #: What a run or sweep directory keeps besides its checkpoints and TensorBoard events: the files
 #: every quoted number is computed from, small enough to commit (`experiments.archive`).
 RESULT_SUFFIXES = (".json", ".csv", ".md", ".png")
-#: and the notes written by hand that decide whether a run's clock is a measurement (its machine, and
-#: what shared it: `comparison.SHARED`), which the suffixes above would leave behind
-RESULT_NAMES = ("machine.txt", "shared_machine.txt")
+#: In a run directory, written by hand: what shared the machine with it (its wall-clock is then no
+#: measurement), and the machine it was launched on, for runs whose launch.json lacks it.
+SHARED = "shared_machine.txt"
+MACHINE = "machine.txt"
+#: and those notes, which the suffixes above would leave behind
+RESULT_NAMES = (MACHINE, SHARED)
 #: Sub-directories that are never copied: the weights and the TensorBoard events.
 HEAVY_DIRS = ("checkpoints", "tb")
 
@@ -246,9 +249,6 @@ def check_launch(out: str, processes: int, resume: bool) -> None:
             raise ValueError(f"{path} must hold {{\"processes\": N}}, got {was!r} for 'processes'")
         if was != processes:
             raise ValueError(f"--resume: {out} was started on {was} processes; resume it on {was}, not {processes}")
-
-
-MACHINE = "machine.txt"  # in a run directory: its launch's machine, by hand, for runs whose launch.json lacks it
 
 
 def machine(devices=None) -> str:
