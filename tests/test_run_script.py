@@ -109,3 +109,53 @@ def test_a_configuration_that_names_no_decomposition_is_refused_before_training(
     assert p.returncode != 0
     assert "configuration 'kmeans4' is neither DECOMPOSITION_kK nor independent" in p.stderr
     assert not (tmp_path / "runs" / "skirmish").exists()
+
+
+def fake_run(run_dir, latest=(20, 30), best=30):
+    """A stopped run's directory as the trainer leaves it: two latest checkpoints (and one of orbax's
+    unfinished writes), one best."""
+    (run_dir / "checkpoints" / "latest").mkdir(parents=True)
+    for step in latest:
+        (run_dir / "checkpoints" / "latest" / str(step)).mkdir()
+        (run_dir / "checkpoints" / "latest" / str(step) / "commit_success.txt").write_text(str(step))
+    (run_dir / "checkpoints" / "latest" / "40.orbax-checkpoint-tmp-7").mkdir()
+    (run_dir / "checkpoints" / "best" / str(best)).mkdir(parents=True)
+    (run_dir / "config.json").write_text("{}")
+    (run_dir / "metrics.csv").write_text("update\n10\n20\n30\n35\n")
+
+
+def test_a_run_carried_to_another_machine_comes_back_with_its_newest_checkpoints(tmp_path):
+    runs, carry = tmp_path / "runs", tmp_path / "keep" / "carry"
+    fake_run(runs / "hill" / "independent_s1")
+    out = chain(tmp_path, "carry", "hill", "independent_s1")
+    assert "from update 30; commit it" in out
+    assert sorted(os.listdir(carry / "hill")) == ["independent_s1.tar.gz"]  # (no .part left)
+    subprocess.run(["rm", "-rf", str(runs)], check=True)  # a new machine
+    out = chain(tmp_path, "uncarry", "hill", "independent_s1")
+    back = runs / "hill" / "independent_s1"
+    assert "unpacked" in out and (back / "metrics.csv").read_text().endswith("35\n")
+    assert os.listdir(back / "checkpoints" / "latest") == ["30"]  # the newest only, no unfinished write
+    assert os.listdir(back / "checkpoints" / "best") == ["30"]
+    p = chain(tmp_path, "uncarry", "hill", "independent_s1", check=False)  # never over a directory there
+    assert p.returncode == 2 and "exists; remove it first" in p.stderr
+
+
+def test_carry_refuses_a_run_with_nothing_to_resume_from(tmp_path):
+    p = chain(tmp_path, "carry", "hill", "independent_s1", check=False)
+    assert p.returncode == 2 and "no run directory at" in p.stderr
+    fake_run(tmp_path / "runs" / "hill" / "independent_s1", latest=())
+    p = chain(tmp_path, "carry", "hill", "independent_s1", check=False)
+    assert p.returncode == 2 and "no complete checkpoint" in p.stderr
+    assert not (tmp_path / "keep" / "carry" / "hill" / "independent_s1.tar.gz").exists()
+
+
+def test_carry_refuses_a_run_still_training(tmp_path):
+    run_dir = tmp_path / "runs" / "hill" / "independent_s1"
+    fake_run(run_dir)
+    trainer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)", "--out", str(run_dir)])
+    try:
+        p = chain(tmp_path, "carry", "hill", "independent_s1", check=False)
+    finally:
+        trainer.kill()
+        trainer.wait()
+    assert p.returncode == 2 and "still training; stop it first" in p.stderr

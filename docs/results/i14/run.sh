@@ -10,6 +10,8 @@
 #   sh docs/results/i14/run.sh report       # docs/results.md from what is kept
 #   sh docs/results/i14/run.sh compare MAP CONFIG...   # what hill/flat/defense do, for any map
 #   sh docs/results/i14/run.sh budget MAP DECISIONS CONFIG...   # every configuration at one budget
+#   sh docs/results/i14/run.sh carry MAP RUN   # an unfinished run packed for the next machine
+#   sh docs/results/i14/run.sh uncarry MAP RUN # and unpacked by hand (`one` does it by itself)
 #
 # CONFIG is DECOMPOSITION_kK (kmeans_k4, kmeans_features_k2, army_grid_k4, ...) or independent;
 # each runs at its decomposition's pick in the hill grid ($TUNE, default $KEEP/tune_hill): the
@@ -23,11 +25,18 @@
 # (experiments.archive); commit them then. A step first restores what is kept, so on a new machine
 # it goes on where it stopped: finished runs are skipped, an unfinished one resumes from its last
 # checkpoint if its directory survived and starts again if not.
+#
+# A run longer than what is left of a session (the independent agent's seeds, 2-3 hours each) is
+# carried instead: stop it (kill the job, as the session's end would), `run.sh carry MAP RUN`
+# packs its directory with only its newest latest checkpoint and its best (about 7 MB) into
+# $CARRY/MAP/RUN.tar.gz, and you commit that. On any machine the next `one` of that run unpacks it
+# when its directory is missing, resumes from it, and deletes the pack once the run is kept.
 set -eu
 RUNS=${RUNS:-/work/runs/i14}
 KEEP=${KEEP:-docs/results/i14}
 TUNE=${TUNE:-$KEEP/tune_hill}       # the tuning grid whose picks every run takes
 EXTRA=${EXTRA:-}                     # more flags for every run (the tests: a tiny smoke budget)
+CARRY=${CARRY:-$KEEP/carry}          # unfinished runs packed for a later session (`carry`)
 # every 5 chunks each seed's policy by the mode plays 200 fresh battles (mode_checks.csv), so that
 # episodes to 80 % can be read by the mode too (the open question in docs/results/plan_issue14.md)
 MODE_CHECK=${MODE_CHECK:-"--mode-check-every 5 --mode-check-episodes 200"}
@@ -41,6 +50,37 @@ IND_MAX_EPISODES=${IND_MAX_EPISODES:-}
 keep() { python -m experiments.archive "$RUNS/$1" "$KEEP/$1"; }
 # (never over a file already there: a run that went on after it was kept has newer files)
 restore() { if [ -d "$KEEP/$1" ]; then python -m experiments.archive "$KEEP/$1" "$RUNS/$1" --keep-existing; fi; }
+
+carry() {  # MAP RUN: pack a stopped run's directory, its newest latest checkpoint and its best only
+  d=$RUNS/$1/$2
+  if [ ! -f "$d/config.json" ]; then echo "run.sh carry: no run directory at $d (no config.json)" >&2; exit 2; fi
+  if pgrep -f -- "--out $d( |\$)" > /dev/null; then
+    echo "run.sh carry: $d is still training; stop it first (its checkpoints are being written)" >&2; exit 2
+  fi
+  stage=$(mktemp -d); cp -a "$d" "$stage/$2"
+  # orbax's unfinished writes have non-numeric names; resumes need one latest step and the best
+  for m in latest best; do
+    c=$stage/$2/checkpoints/$m
+    if [ -d "$c" ]; then
+      newest=$(ls "$c" | grep -E '^[0-9]+$' | sort -n | tail -n 1)
+      for e in $(ls "$c"); do if [ "$e" != "$newest" ]; then rm -rf "${c:?}/$e"; fi; done
+    fi
+  done
+  if [ -z "$(ls "$stage/$2/checkpoints/latest" 2>/dev/null)" ]; then
+    rm -rf "$stage"; echo "run.sh carry: $d has no complete checkpoint to resume from" >&2; exit 2
+  fi
+  mkdir -p "$CARRY/$1"
+  tar -czf "$CARRY/$1/$2.tar.gz.part" -C "$stage" "$2" && mv "$CARRY/$1/$2.tar.gz.part" "$CARRY/$1/$2.tar.gz"
+  rm -rf "$stage"
+  echo "$CARRY/$1/$2.tar.gz: $(du -h "$CARRY/$1/$2.tar.gz" | cut -f1), from update $(ls "$d/checkpoints/latest" | grep -E '^[0-9]+$' | sort -n | tail -n 1); commit it"
+}
+
+uncarry() {  # MAP RUN: a carried run's directory back, where it is missing
+  if [ -f "$CARRY/$1/$2.tar.gz" ] && [ ! -f "$RUNS/$1/$2/config.json" ]; then
+    mkdir -p "$RUNS/$1"; rm -rf "${RUNS:?}/$1/$2"; tar -xzf "$CARRY/$1/$2.tar.gz" -C "$RUNS/$1"
+    echo "$1 $2: unpacked from $CARRY/$1/$2.tar.gz"
+  fi
+}
 
 pick() {  # the --set flags of a decomposition's pick in the hill grid
   python - "$TUNE/tune.json" "$1" <<'PY'
@@ -59,11 +99,13 @@ one() {  # MAP CONFIG SEED ARGS...: one seed of one configuration, by the map's 
   map=$1; name=${2}_s$3; seed=$3; shift 3
   if [ -f "$KEEP/$map/$name/eval.json" ]; then echo "$map $name: finished earlier"; return 0; fi
   mkdir -p "$RUNS/$map"
+  uncarry "$map" "$name"
   resume=""; if [ -f "$RUNS/$map/$name/config.json" ]; then resume="--resume"; fi
   echo "$map $name: $(date -u +%H:%M) training $*"
   python -m experiments.run "$map" --seed "$seed" --out "$RUNS/$map/$name" $resume --no-gif $MODE_CHECK "$@" $EXTRA \
     > "$RUNS/$map/$name.log" 2>&1
   keep "$map/$name"
+  if [ -f "$CARRY/$map/$name.tar.gz" ]; then rm "$CARRY/$map/$name.tar.gz"; echo "$map $name: kept; commit the removal of its carried pack"; fi
 }
 
 ind_budget() {  # MAP: 3x the clustered configurations' median episodes to 80 % (experiments.compare)
@@ -129,6 +171,12 @@ case "${1:-}" in
   defense) comparison defense kmeans_k2 kmeans_k4 army_grid_k4 ;;
   compare) shift; comparison "$@" ;;
   budget) shift; budget "$@" ;;
+  carry) if [ $# -ne 3 ]; then echo "usage: sh docs/results/i14/run.sh carry MAP RUN (e.g. carry hill independent_s1)" >&2; exit 2; fi
+         carry "$2" "$3" ;;
+  uncarry) if [ $# -ne 3 ]; then echo "usage: sh docs/results/i14/run.sh uncarry MAP RUN" >&2; exit 2; fi
+           if [ ! -f "$CARRY/$2/$3.tar.gz" ]; then echo "run.sh uncarry: no pack at $CARRY/$2/$3.tar.gz" >&2; exit 2; fi
+           if [ -f "$RUNS/$2/$3/config.json" ]; then echo "run.sh uncarry: $RUNS/$2/$3 exists; remove it first to take the pack's state" >&2; exit 2; fi
+           uncarry "$2" "$3" ;;
   ksweep)
     km=$(pick kmeans)  # (in the command line below a failed pick would go unnoticed)
     for map in hill flat defense; do
@@ -147,6 +195,6 @@ case "${1:-}" in
     for m in hill flat defense; do if [ -f "$KEEP/ksweep_$m/summary.csv" ]; then set -- "$@" "$KEEP/ksweep_$m"; fi; done
     if [ -f "$KEEP/defense_lanes/lanes.json" ]; then set -- "$@" --lanes "$KEEP/defense_lanes"; fi
     python -m experiments.report --tune "$KEEP/tune_hill" "$@" --out docs ;;
-  *) echo "usage: sh docs/results/i14/run.sh tune_hill|hill|flat|defense|ksweep|lanes|report|compare MAP CONFIG...|budget MAP DECISIONS CONFIG..." >&2
+  *) echo "usage: sh docs/results/i14/run.sh tune_hill|hill|flat|defense|ksweep|lanes|report|compare MAP CONFIG...|budget MAP DECISIONS CONFIG...|carry MAP RUN|uncarry MAP RUN" >&2
      exit 2 ;;
 esac
