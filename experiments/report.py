@@ -23,33 +23,10 @@ from __future__ import annotations
 
 import csv
 import os
-import platform
 import shutil
 import sys
 
 from marl_cluster import cli, runs, summaries
-
-
-def machine() -> str:
-    """This machine in one line: CPU model, cores, memory, OS."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    mem = ""
-    try:
-        with open("/proc/meminfo") as f:
-            kb = int(f.readline().split()[1])
-        mem = f", {kb / 2**20:.0f} GiB memory"
-    except (OSError, ValueError, IndexError):
-        pass
-    return f"{model}, {os.cpu_count()} cores{mem}, {platform.system()} {platform.release()}, no GPU"
-
 
 # env fields whose defaults have changed or may change; a sweep run under another value gets a
 # --set in its re-run command, so the command still reproduces it
@@ -192,13 +169,16 @@ def map_section(sweep_dir: str, results_dir: str) -> tuple[str, str]:
     finished = len(summary)
     asked = len(ident["configurations"])
     wall = sum(s["train_wall_s"] for s in summary)
+    # each configuration's launch.json names the machine it trained on (runs.run_machine)
+    machines = sorted({runs.run_machine(os.path.join(sweep_dir, c["name"])) for c in ident["configurations"]} - {""})
+    ran_on = f"Ran on {' and '.join(machines)}." if machines else "Its machine is not recorded."
     lines = [
         f"### {title}",
         "",
         f"`{command(ident, os.path.join('sweeps', name), sweep_dir)}`",
         "",
         f"{finished} of {asked} configurations finished; together they trained for {wall / 60:.1f} min "
-        f"(sum of the configurations' wall-clock, evaluation included).",
+        f"(sum of the configurations' wall-clock, evaluation included). {ran_on}",
         "",
         summaries.markdown_table(summary, scripted).rstrip(),
         "",
@@ -331,10 +311,13 @@ def compare_section(compare_dir: str, out: str, results_dir: str) -> str:
         raise ValueError(f"{path} cannot be read: {e}") from None
     if not body.startswith("# "):
         raise ValueError(f"{path} does not start with a '# ' heading: it is not a compare.md experiments.compare wrote")
-    name = os.path.basename(os.path.normpath(compare_dir))
+    # every map's directory is `compare`: name a copy after its parent too, so maps don't collide
+    name = "_".join(os.path.normpath(os.path.abspath(compare_dir)).split(os.sep)[-2:])
     links = _place(compare_dir, ("compare.md", "seeds.csv", "curves_episodes.png", "curves.png"), name, out,
                    results_dir)
-    lines = ["###" + body.split("\n", 1)[0][1:] + f" ({name})", "", body.split("\n", 1)[1].strip() if "\n" in body
+    rel = os.path.relpath(compare_dir, out).replace(os.sep, "/")
+    where = compare_dir if rel.startswith(os.pardir) else rel
+    lines = ["###" + body.split("\n", 1)[0][1:] + f" (`{where}`)", "", body.split("\n", 1)[1].strip() if "\n" in body
              else "", ""]
     for f, what in (("curves_episodes.png", "against episodes"), ("curves.png", "against decisions")):
         if f in links:
@@ -342,6 +325,18 @@ def compare_section(compare_dir: str, out: str, results_dir: str) -> str:
     raw = [f"[`{os.path.basename(v)}`]({v})" for f, v in links.items() if f.endswith((".csv", ".md"))]
     lines += ["Raw data: " + ", ".join(raw) + ".", ""]
     return "\n".join(lines)
+
+
+# what the sweep tables' columns mean (only where there are sweeps)
+SWEEP_COLUMNS = (
+    "In the sweep tables the final win rate is each seed's win rate over its last 100 episodes (the paper's "
+    "window: the last chunks of updates whose episodes add up to at least 100), as mean ± sd "
+    "and min–max over seeds. 'Evaluation' plays each seed's final policy from the usual spawn, "
+    "by the mode of its actions and by sampling them. Steps, episodes and wall-clock to 80 % "
+    "are medians over the seeds that got there (at a seed's first full 100-episode window at 80 % "
+    "or above). Decisions/s is the median over chunks, for all seeds together. Peak RSS is the "
+    "configuration's process. 'Scripted' lines are `experiments.evaluate` over 1,000 episodes."
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -384,16 +379,10 @@ def main(argv: list[str] | None = None) -> int:
         f"--out {args.out}` from the sweeps' "
         "files; the discussion below the tables is hand-written from them.",
         "",
-        f"Machine: {machine()}.",
+        "Each section names the machines its runs trained on; a wall-clock is compared only with one "
+        "from the same machine.",
         "",
-        "Columns: the final win rate is each seed's win rate over its last 100 episodes (the paper's "
-        "window: the last chunks of updates whose episodes add up to at least 100), as mean ± sd "
-        "and min–max over seeds. 'Evaluation' plays each seed's final policy from the usual spawn, "
-        "by the mode of its actions and by sampling them. Steps, episodes and wall-clock to 80 % "
-        "are medians over the seeds that got there (at a seed's first full 100-episode window at 80 % "
-        "or above). Decisions/s is the median over chunks, for all seeds together. Peak RSS is the "
-        "configuration's process. 'Scripted' lines are `experiments.evaluate` over 1,000 episodes.",
-        "",
+        *([SWEEP_COLUMNS, ""] if args.sweeps else []),
         "## Runs",
         "",
         *sections,

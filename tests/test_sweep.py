@@ -10,6 +10,8 @@ import sys
 
 import pytest
 
+from marl_cluster import runs
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = ["skirmish", "--k", "2", "--independent", "--seeds", "1", "--preset", "smoke", "--battles", "8",
         "--total-steps", "64", "--updates-per-chunk", "1", "--set", "n_steps=4", "--set", "n_minibatches=2",
@@ -124,6 +126,7 @@ def test_report_collects_a_sweep_into_results_md(tiny, tmp_path):
     assert "python -m experiments.sweep skirmish --k 2 --independent --seeds 1" in text
     assert "| kmeans_k2 | 2 | 1 | 64 |" in text and "| independent | 6 | 1 | 64 |" in text
     assert "Hand-written discussion." in text
+    assert f"Ran on {runs.machine()}." in text and "In the sweep tables the final win rate" in text
     assert "| blob | 0.50 | – | 0.25 | 0.75 | 0.50 | 0.12 | 0.00 |" in text
     assert (tmp_path / "docs" / "results" / "defense_am_lanes.json").exists()
     assert "### Behaviour on defense (defense_am_lanes)" in text

@@ -82,16 +82,23 @@ def test_results_md_takes_the_grid_and_a_comparison(tmp_path, capsys):
     cmp_dir.mkdir(parents=True)
     (cmp_dir / "compare.md").write_text("# hill: episodes to an 80 % training win rate\n\n| a | b |\n|---|---|\n")
     (cmp_dir / "seeds.csv").write_text("run\n")
+    outside = tmp_path / "runs" / "flat" / "compare"  # outside OUT: copied, named after its map's directory too
+    outside.mkdir(parents=True)
+    (outside / "compare.md").write_text("# flat: episodes to an 80 % training win rate\n")
+    (outside / "seeds.csv").write_text("run\n")
     capsys.readouterr()
-    assert report.main(["--tune", grid, "--compare", str(cmp_dir), "--out", str(docs), "--claims",
-                        str(tmp_path / "none.md")]) == 0
+    assert report.main(["--tune", grid, "--compare", str(cmp_dir), "--compare", str(outside), "--out", str(docs),
+                        "--claims", str(tmp_path / "none.md")]) == 0
     text = (docs / "results.md").read_text()
     assert "### Tuning on hill (tune_hill)" in text and "Trials finished: independent 2 of 2; kmeans 2 of 2;" in text
     assert "Picks: kmeans: lr 0.001, entropy coefficient 0.001; independent: lr 0.0003" in text
     assert "python -m experiments.tune hill --lrs 0.0003 0.001 --ent-coefs 0.001 --k 4 --seeds 2" in text
     assert text.count("**yes**") == 2 and "[`tune_hill_tune.json`](results/tune_hill_tune.json)" in text
     assert (docs / "results" / "tune_hill_tune.json").exists()
-    assert "### hill: episodes to an 80 % training win rate (hill)\n\n| a | b |" in text
+    assert "### hill: episodes to an 80 % training win rate (`results/i14/hill`)\n\n| a | b |" in text
+    assert f"### flat: episodes to an 80 % training win rate (`{outside}`)" in text
+    assert "[`flat_compare_seeds.csv`](results/flat_compare_seeds.csv)" in text
+    assert "Machine:" not in text and "In the sweep tables" not in text  # (no sweep: no sweep columns)
     assert "[`seeds.csv`](results/i14/hill/seeds.csv)" in text and not (docs / "results" / "hill_seeds.csv").exists()
     assert text.index("Tuning on hill") < text.index("### hill: episodes")
     for argv, message in ((["--out", str(docs)], "nothing to report"),
