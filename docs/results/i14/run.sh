@@ -51,6 +51,8 @@ keep() { python -m experiments.archive "$RUNS/$1" "$KEEP/$1"; }
 # (never over a file already there: a run that went on after it was kept has newer files)
 restore() { if [ -d "$KEEP/$1" ]; then python -m experiments.archive "$KEEP/$1" "$RUNS/$1" --keep-existing; fi; }
 
+newest() { ls "$1" | grep -E '^[0-9]+$' | sort -n | tail -n 1; }  # DIR: its highest numbered entry
+
 carry() {  # MAP RUN: pack a stopped run's directory, its newest latest checkpoint and its best only
   d=$RUNS/$1/$2
   if [ ! -f "$d/config.json" ]; then echo "run.sh carry: no run directory at $d (no config.json)" >&2; exit 2; fi
@@ -62,8 +64,8 @@ carry() {  # MAP RUN: pack a stopped run's directory, its newest latest checkpoi
   for m in latest best; do
     c=$stage/$2/checkpoints/$m
     if [ -d "$c" ]; then
-      newest=$(ls "$c" | grep -E '^[0-9]+$' | sort -n | tail -n 1)
-      for e in $(ls "$c"); do if [ "$e" != "$newest" ]; then rm -rf "${c:?}/$e"; fi; done
+      n=$(newest "$c")
+      for e in $(ls "$c"); do if [ "$e" != "$n" ]; then rm -rf "${c:?}/$e"; fi; done
     fi
   done
   if [ -z "$(ls "$stage/$2/checkpoints/latest" 2>/dev/null)" ]; then
@@ -72,7 +74,7 @@ carry() {  # MAP RUN: pack a stopped run's directory, its newest latest checkpoi
   mkdir -p "$CARRY/$1"
   tar -czf "$CARRY/$1/$2.tar.gz.part" -C "$stage" "$2" && mv "$CARRY/$1/$2.tar.gz.part" "$CARRY/$1/$2.tar.gz"
   rm -rf "$stage"
-  echo "$CARRY/$1/$2.tar.gz: $(du -h "$CARRY/$1/$2.tar.gz" | cut -f1), from update $(ls "$d/checkpoints/latest" | grep -E '^[0-9]+$' | sort -n | tail -n 1); commit it"
+  echo "$CARRY/$1/$2.tar.gz: $(du -h "$CARRY/$1/$2.tar.gz" | cut -f1), from update $(newest "$d/checkpoints/latest"); commit it"
 }
 
 uncarry() {  # MAP RUN: a carried run's directory back, where it is missing
