@@ -17,8 +17,9 @@ samples every battle once per decision, and measures, per episode:
     decisions later: in the weaker lane (the one with more enemies per committed ally at contact),
     the other lane, or still in the centre.
 
-Writes `lanes.json` (per-policy summaries) and `lanes.png` (allocation against split; reserve and
-reinforcement) into `--out`.
+Writes `lanes.json` (per-policy summaries), `lanes_episodes.csv` (every episode's measures) and
+`lanes.png` (allocation against split; reserve and reinforcement) into `--out`;
+`python -m experiments.lanes --replot DIR` draws DIR's `lanes.png` again from its two files.
 """
 
 from __future__ import annotations
@@ -38,12 +39,27 @@ def main(argv: list[str] | None = None) -> int:
     parallel.use_host_devices()
     ap = cli.ArgumentParser(prog="python -m experiments.lanes", description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    ap.add_argument("runs", nargs="+", help="run directories of experiments.run / experiments.sweep (defense)")
+    ap.add_argument("runs", nargs="*", help="run directories of experiments.run / experiments.sweep (defense)")
+    ap.add_argument("--replot", metavar="DIR", help="draw DIR/lanes.png again from its lanes.json and "
+                    "lanes_episodes.csv, playing nothing")
     ap.add_argument("--episodes", type=int, default=300, help="episodes per policy and seed")
     ap.add_argument("--lookahead", type=int, default=20, help="decisions after contact to look for reinforcement")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=".", help="directory for lanes.json and lanes.png")
     args = ap.parse_args(argv)
+    if args.replot:
+        if args.runs:
+            ap.error("--replot takes no run directories: it draws what DIR already holds")
+        try:
+            summaries = runs.read_json(os.path.join(args.replot, "lanes.json"))["policies"]
+            per_policy = lanes.read_episodes(os.path.join(args.replot, "lanes_episodes.csv"))
+        except (OSError, ValueError, KeyError) as e:
+            ap.error(f"--replot {args.replot}: {e}")
+        lanes.plot(per_policy, summaries, os.path.join(args.replot, "lanes.png"))
+        print(f"wrote {os.path.join(args.replot, 'lanes.png')}")
+        return 0
+    if not args.runs:
+        ap.error("give the run directories to play (or --replot DIR)")
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.lookahead < 1:
@@ -84,8 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     runs.write_json(os.path.join(args.out, "lanes.json"),
                     {"map": map_name, "episodes": args.episodes, "lookahead": args.lookahead, "seed": args.seed,
                      "runs": args.runs, "policies": summaries}, indent=1)
+    lanes.write_episodes(os.path.join(args.out, "lanes_episodes.csv"), per_policy)
     lanes.plot(per_policy, summaries, os.path.join(args.out, "lanes.png"))
-    print(f"wrote {os.path.join(args.out, 'lanes.json')} and lanes.png")
+    print(f"wrote {os.path.join(args.out, 'lanes.json')}, lanes_episodes.csv and lanes.png")
     return 0
 
 

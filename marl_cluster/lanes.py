@@ -9,6 +9,8 @@ and `summarize` per policy; `plot` draws allocation against the enemy split, and
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 LEFT, CENTRE, RIGHT = 0, 1, 2
@@ -137,12 +139,17 @@ def summarize(m: dict[str, np.ndarray], outcome: np.ndarray) -> dict:
 
 
 def lane_geometry(scenario) -> tuple[float, float, float]:
-    """(left_x, right_x, mid_x): the divider's faces and the map's middle."""
-    t = np.asarray(scenario.params.terrain)
-    size = np.asarray(scenario.params.size)
-    if t.shape[0] != 1:
-        raise ValueError(f"lane analysis needs a map with one divider; {scenario.name!r} has {t.shape[0]} rectangles")
-    return float(t[0, 0]), float(t[0, 2]), float(size[0] / 2)
+    """(left_x, right_x, mid_x): the divider's faces and the map's middle.
+
+    The divider is the one terrain rectangle across the map's middle x (defense's other rectangles,
+    the lanes' walls, lie left or right of it)."""
+    t = np.asarray(scenario.params.terrain).reshape(-1, 4)
+    mid = float(np.asarray(scenario.params.size)[0] / 2)
+    across = t[(t[:, 0] < mid) & (t[:, 2] > mid)]
+    if across.shape[0] != 1:
+        raise ValueError(f"lane analysis needs a map with one divider across its middle x = {mid:g}; "
+                         f"{scenario.name!r} has {across.shape[0]} of its {t.shape[0]} terrain rectangles there")
+    return float(across[0, 0]), float(across[0, 2]), mid
 
 
 def play_runs(run_dirs: list[str], episodes: int, seed: int) -> list[tuple[str, object, object]]:
@@ -177,35 +184,91 @@ def play_scripted(map_name: str, episodes: int, seed: int) -> list[tuple[str, ob
     return res
 
 
+#: the per-episode measures of `episode_metrics`, the columns of `write_episodes`' CSV
+EPISODE_KEYS = ("enemy_left", "contact_decision", "ally_left", "in_centre", "reserve", "reserve_to_weaker",
+                "reserve_to_other")
+
+
+def write_episodes(path: str, per_policy: dict[str, dict[str, np.ndarray]]) -> None:
+    """Every policy's per-episode measures as one CSV (policy, episode, then `EPISODE_KEYS`; empty
+    where undefined), so that the figure can be drawn again (`read_episodes`) and any summary
+    checked against its episodes."""
+    import csv
+
+    with open(path + ".tmp", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(("policy", "episode") + EPISODE_KEYS)
+        for label, m in per_policy.items():
+            for i in range(len(m["enemy_left"])):
+                w.writerow([label, i] + ["" if not np.isfinite(m[k][i]) else f"{float(m[k][i]):.6g}"
+                                         for k in EPISODE_KEYS])
+    os.replace(path + ".tmp", path)
+
+
+def read_episodes(path: str) -> dict[str, dict[str, np.ndarray]]:
+    """`write_episodes`' CSV back as {policy: {key: [B] float array, NaN where undefined}}."""
+    import csv
+
+    rows: dict[str, list[dict]] = {}
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [k for k in ("policy",) + EPISODE_KEYS if k not in (reader.fieldnames or ())]
+        if missing:
+            raise ValueError(f"{path} lacks the columns {missing}: it is not a CSV experiments.lanes wrote")
+        for r in reader:
+            rows.setdefault(r["policy"], []).append(r)
+    return {label: {k: np.array([float(r[k]) if r[k] != "" else np.nan for r in rs]) for k in EPISODE_KEYS}
+            for label, rs in rows.items()}
+
+
+def configuration(label: str) -> str:
+    """'kmeans k=4' for 'kmeans k=4 (seed 3)': the seeds of one configuration share a colour."""
+    return label.split(" (seed ")[0]
+
+
 def plot(per_policy: dict[str, dict[str, np.ndarray]], summaries: dict[str, dict], path: str) -> None:
+    """Left: each episode's allied split at contact against its enemy split, a colour per
+    configuration (its seeds together), with the configuration's mean in bins of the enemy split.
+    Right: per policy, the share at the point at contact, out of reach after it, and of those free
+    at contact the shares that join the weaker and the other side."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.4))
-    for label, m in per_policy.items():
-        ok = np.isfinite(m["ally_left"])
-        ax.scatter(m["enemy_left"][ok], m["ally_left"][ok], s=6, alpha=0.4, label=label)
+    configs = list(dict.fromkeys(configuration(lab) for lab in per_policy))
+    colours = {c: plt.get_cmap("tab10")(i % 10) for i, c in enumerate(configs)}
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.6), gridspec_kw={"width_ratios": [1, 1.4]})
+    edges = np.linspace(0.2, 0.8, 7)  # defense's split is uniform in 20-80 %
+    for c in configs:
+        split = np.concatenate([m["enemy_left"] for lab, m in per_policy.items() if configuration(lab) == c])
+        ally = np.concatenate([m["ally_left"] for lab, m in per_policy.items() if configuration(lab) == c])
+        ok = np.isfinite(ally)
+        ax.scatter(split[ok], ally[ok], s=4, alpha=0.15, color=colours[c])
+        which = np.clip(np.digitize(split[ok], edges) - 1, 0, len(edges) - 2)
+        means = [ally[ok][which == b].mean() if (which == b).any() else np.nan for b in range(len(edges) - 1)]
+        ax.plot((edges[:-1] + edges[1:]) / 2, means, marker="o", ms=3, lw=1.5, color=colours[c], label=c)
     ax.plot([0, 1], [0, 1], color="black", lw=0.8, ls="--")
     ax.set_xlabel("share of the enemies in the left lane")
     ax.set_ylabel("share of committed allies in the left lane, at contact")
     ax.set_xlim(0, 1)
     ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=7, markerscale=2)
+    ax.legend(fontsize=7, title="mean in bins of the split", title_fontsize=7)
     ax.set_title("allocation against the enemy split")
     labels = list(summaries)
     x = np.arange(len(labels))
-    w = 0.27
-    for j, (key, name) in enumerate((("reserve_share", "allies out of reach after contact"),
-                                     ("reserve_to_weaker", "of those free at contact: join the weaker side"),
-                                     ("reserve_to_other", "... join the other side"))):
-        vals = [summaries[lab][key] if summaries[lab][key] is not None else 0.0 for lab in labels]
-        bx.bar(x + (j - 1) * w, vals, w, label=name)
+    bars = (("in_centre_at_contact", "at the point at contact"),
+            ("reserve_share", "out of reach after contact"),
+            ("reserve_to_weaker", "of those free at contact: join the weaker side"),
+            ("reserve_to_other", "... join the other side"))
+    w = 0.8 / len(bars)
+    for j, (key, name) in enumerate(bars):
+        vals = [summaries[lab].get(key) or 0.0 for lab in labels]
+        bx.bar(x + (j - (len(bars) - 1) / 2) * w, vals, w, label=name)
     bx.set_xticks(x)
-    bx.set_xticklabels(labels, rotation=30, ha="right", fontsize=7)
+    bx.set_xticklabels(labels, rotation=35, ha="right", fontsize=7)
     bx.set_ylim(0, 1)
-    bx.legend(fontsize=7)
+    bx.legend(fontsize=7, ncol=2)
     bx.set_title("reserve and reinforcement")
     fig.tight_layout()
     fig.savefig(path, dpi=90)

@@ -57,3 +57,42 @@ def test_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit):
         lanes_cli.main([str(tmp_path), "--episodes", "0"])
     assert "--episodes" in capsys.readouterr().err
+
+
+def test_lane_geometry_finds_the_divider_among_the_lanes_walls():
+    """defense has five rectangles (the divider and the lanes' walls beside their gaps): the divider
+    is the one across the map's middle; a map without exactly one such rectangle is refused."""
+    from marl_cluster.sim import maps
+
+    assert lanes.lane_geometry(maps.make_scenario("defense")) == (27.0, 37.0, 32.0)
+    with pytest.raises(ValueError, match="one divider across its middle"):
+        lanes.lane_geometry(maps.make_scenario("hill"))  # its two ridge pieces both span x = 32
+    with pytest.raises(ValueError, match="0 of its"):
+        lanes.lane_geometry(maps.make_scenario("flat"))
+
+
+def test_episodes_csv_round_trips_and_replot_draws_from_it(tmp_path, capsys):
+    """lanes_episodes.csv holds every episode's measures (NaN where undefined) and
+    `experiments.lanes --replot DIR` draws lanes.png from it and lanes.json alone."""
+    from marl_cluster import runs
+
+    pos, hp = _trajectory()
+    reach2 = np.full((3, 2), (6.0 + 1.25) ** 2, np.float32)
+    m = lanes.episode_metrics(pos, hp, 3, reach2, 27.0, 37.0, 32.0, lookahead=1)
+    hp[:] = 160.0
+    quiet = lanes.episode_metrics(pos, hp, 3, reach2, 27.0, 37.0, 32.0, lookahead=1)  # no contact
+    per_policy = {"kmeans k=2 (seed 0)": m, "kmeans k=2 (seed 1)": quiet}
+    lanes.write_episodes(str(tmp_path / "lanes_episodes.csv"), per_policy)
+    back = lanes.read_episodes(str(tmp_path / "lanes_episodes.csv"))
+    assert list(back) == list(per_policy)
+    for label, got in back.items():
+        for k in lanes.EPISODE_KEYS:
+            np.testing.assert_allclose(got[k], per_policy[label][k].astype(float), rtol=1e-5, equal_nan=True)
+    assert lanes.configuration("kmeans k=2 (seed 1)") == "kmeans k=2"
+    summaries = {lab: lanes.summarize(v, np.array([1])) for lab, v in per_policy.items()}
+    runs.write_json(str(tmp_path / "lanes.json"), {"policies": summaries})
+    assert lanes_cli.main(["--replot", str(tmp_path)]) == 0
+    assert (tmp_path / "lanes.png").stat().st_size > 0
+    with pytest.raises(SystemExit):
+        lanes_cli.main(["--replot", str(tmp_path / "nowhere")])
+    assert "--replot" in capsys.readouterr().err

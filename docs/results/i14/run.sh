@@ -189,7 +189,17 @@ case "${1:-}" in
       keep "ksweep_$map"
     done ;;
   lanes)
-    python -m experiments.lanes "$RUNS"/defense/kmeans_k2_s* --episodes 300 --out "$RUNS/defense_lanes"
+    # every grouped defense seed whose checkpoints are still here (run directories do not survive a
+    # new machine, and their checkpoints are not kept); the seeds left out are named
+    set --
+    for c in kmeans_k2 kmeans_k4 army_grid_k4; do
+      for d in "$RUNS"/defense/"$c"_s*; do
+        [ -d "$d" ] || continue  # not the runs' logs
+        if [ -d "$d/checkpoints/latest" ]; then set -- "$@" "$d"; else echo "lanes: $d has no checkpoint, left out"; fi
+      done
+    done
+    if [ $# -eq 0 ]; then echo "run.sh lanes: no defense run with a checkpoint under $RUNS/defense" >&2; exit 2; fi
+    python -m experiments.lanes "$@" --episodes 300 --out "$RUNS/defense_lanes"
     keep defense_lanes ;;
   report)
     set --
