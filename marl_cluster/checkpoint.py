@@ -65,7 +65,15 @@ class RunCheckpoints:
             like,
         )
         try:
-            state = manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
+            try:
+                state = manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
+            except ValueError as e:
+                # orbax compares tree structures, not just arrays: a state that gained a None field
+                # since (EnvState.choice, None unless kmeans_learned) no longer restores a checkpoint
+                # with the same arrays; `_check_shapes` passed, so restore them by path instead
+                if "tree structures do not match" not in str(e):
+                    raise
+                state = _restore_by_path(manager, step, abstract)
         except Exception as e:  # orbax raises many kinds; the user needs to know which file failed
             # the first line of orbax's message: it can run to pages, and a command prints this as one line
             first = next((line.strip() for line in str(e).splitlines() if line.strip()), type(e).__name__)
@@ -77,6 +85,27 @@ class RunCheckpoints:
         self.best.close()
 
 
+def _path_name(path) -> str:
+    """"params/Dense_0/kernel" for a key path, whether its keys are a dataclass's or a dict's."""
+    return "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path)
+
+
+def _restore_by_path(manager, step: int, abstract):
+    """Checkpoint `step` restored into `abstract`'s structure by matching its arrays' paths: the
+    checkpoint's own tree (from its metadata) is restored with `abstract`'s shapes, dtypes and
+    shardings at each path, then put back in `abstract`'s order. For a checkpoint whose arrays are
+    exactly `abstract`'s (`_check_shapes`) but whose tree differs in empty (None) nodes."""
+    import orbax.checkpoint as ocp
+
+    meta = manager.item_metadata(step)
+    wanted = {_path_name(p): leaf for p, leaf in jax.tree_util.tree_flatten_with_path(abstract)[0]}
+    target = jax.tree_util.tree_map_with_path(lambda p, _: wanted[_path_name(p)], getattr(meta, "tree", meta))
+    restored = manager.restore(step, args=ocp.args.StandardRestore(target))
+    got = {_path_name(p): leaf for p, leaf in jax.tree_util.tree_flatten_with_path(restored)[0]}
+    paths, treedef = jax.tree_util.tree_flatten_with_path(abstract)
+    return jax.tree_util.tree_unflatten(treedef, [got[_path_name(p)] for p, _ in paths])
+
+
 def _flat_shapes(tree) -> dict[str, tuple]:
     """{"params/Dense_0/kernel": shape, ...} for every array leaf of `tree` (a train state, or the
     tree of orbax's ArrayMetadata), keyed by path so that a dataclass and a dict of the same state
@@ -84,8 +113,7 @@ def _flat_shapes(tree) -> dict[str, tuple]:
     out = {}
     for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
         if hasattr(leaf, "shape"):
-            name = "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path)
-            out[name] = tuple(leaf.shape)
+            out[_path_name(path)] = tuple(leaf.shape)
     return out
 
 
