@@ -251,7 +251,28 @@ def wall_table(groups: dict[str, list[dict]], reference: str) -> str:
                                           _minutes)
             rate = float(np.median([r["median_steps_per_s"] for r in mine]))
             text += f"| {name} | {seeds} | {mean} | {ratio} | {rate:,.0f} |\n"
+        text += _days_note(groups, here, reference)
     return text
+
+
+def _days_note(groups: dict[str, list[dict]], here, reference: str) -> str:
+    """Which UTC days each configuration's measured clocks (`here(row)`) were launched on, and a
+    warning where the reference's and a configuration's share no day: this machine's speed drifts
+    by up to 2x between sittings, which such a ratio takes in along with the configurations' own
+    difference. '' when no launch was recorded with its time."""
+    days = {name: sorted({d for r in rows if here(r) for d in r.get("days", [])}) for name, rows in groups.items()}
+    days = {name: d for name, d in days.items() if d}
+    if not days:
+        return ""
+    text = "\nLaunched (UTC days): " + "; ".join(f"{name} {', '.join(d)}" for name, d in days.items()) + "."
+    ref = set(days.get(reference, []))
+    apart = [name for name, d in days.items() if name != reference and ref and not ref & set(d)]
+    if apart:
+        text += (f" {reference}'s clocks and those of {', '.join(apart)} come from different days: the machine's "
+                 "speed drifts between sittings (up to 2× here), and their ratio takes that in; compare the chunk "
+                 "rates, or measure the speed ratio in one process (`python -m benchmarks.train_throughput "
+                 "--interleave`).")
+    return text + "\n"
 
 
 def _wall_cell(r: dict) -> str:
@@ -293,7 +314,7 @@ def markdown(groups: dict[str, list[dict]], summaries_: list[dict], reference: s
 
 SEED_COLUMNS = ["run", "config", "decomposition", "k", "seed", "decisions", "stopped", "train_episodes",
                 "episodes_to_80", "censored", "mode_episodes_to_80", "mode_censored",
-                "wall_to_80_s", "wall_censored", "clock", "launches", "machine", "median_steps_per_s",
+                "wall_to_80_s", "wall_censored", "clock", "launches", "machine", "days", "median_steps_per_s",
                 "mode", "mode_lo", "mode_hi", "sampled"]
 
 
@@ -309,7 +330,8 @@ def write_seed_csv(groups: dict[str, list[dict]], path: str) -> None:
                             "wall_censored": "" if t is None else t.censored,
                             "censored": r["to80"].censored, "mode_episodes_to_80": "" if m is None else m.value,
                             "mode_censored": "" if m is None else m.censored,
-                            "mode_lo": r["mode_ci95"][0], "mode_hi": r["mode_ci95"][1]})
+                            "mode_lo": r["mode_ci95"][0], "mode_hi": r["mode_ci95"][1],
+                            "days": " ".join(r.get("days", []))})
 
 
 def curves(groups: dict[str, list[dict]], dirs: dict[str, str]) -> dict[str, list[dict]]:

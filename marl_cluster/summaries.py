@@ -237,7 +237,8 @@ def run_clock(run_dir: str, rows: list[dict], launch_to_end: float) -> dict:
     """A run's wall-clock, from its first launch, as if it had never been interrupted: `at(row)`
     gives the seconds to the end of a metrics row's chunk, `to_end` to the end of training
     (`launch_to_end`: eval.json's `launch_to_train_end_s`, the last launch's), `launches` how many
-    launches wrote rows (0 when launch.json does not record them) and `machines` theirs.
+    launches wrote rows (0 when launch.json does not record them), `machines` theirs and `days` the
+    UTC dates (YYYY-MM-DD) they were launched on (this machine's speed drifts between sittings).
 
     With launch records (`runs.record_launch`) each row belongs to the last launch that started
     below its update (a resume drops the rows past its checkpoint, so no earlier launch's row is
@@ -252,12 +253,13 @@ def run_clock(run_dir: str, rows: list[dict], launch_to_end: float) -> dict:
     path = os.path.join(run_dir, "launch.json")
     launches = read_json(path).get("launches", []) if os.path.exists(path) else []
     if not rows:
-        return {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": []}
+        return {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": [], "days": []}
     if not launches or launches[0]["from_update"] != 0:
         if _restarts(rows):
-            return {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": []}
+            return {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": [], "days": []}
         before = launch_to_end - max(r["wall_s"] for r in rows)
-        return {"at": lambda r: r["wall_s"] + before, "to_end": launch_to_end, "launches": 0, "machines": []}
+        return {"at": lambda r: r["wall_s"] + before, "to_end": launch_to_end, "launches": 0, "machines": [],
+                "days": []}
 
     def owner(update: int) -> int:
         return max(i for i, launch in enumerate(launches) if launch["from_update"] < update)
@@ -272,7 +274,14 @@ def run_clock(run_dir: str, rows: list[dict], launch_to_end: float) -> dict:
     tail = launch_to_end - (last["chunks_start"] - last["launched_at"]) - spent[used[-1]]
     return {"at": lambda r: offset[owner(int(r["update"]))] + r["wall_s"],
             "to_end": offset[used[-1]] + spent[used[-1]] + max(tail, 0.0) if math.isfinite(tail) else nan,
-            "launches": len(used), "machines": list(dict.fromkeys(launches[i]["machine"] for i in used))}
+            "launches": len(used), "machines": list(dict.fromkeys(launches[i]["machine"] for i in used)),
+            "days": list(dict.fromkeys(_utc_day(launches[i]["launched_at"]) for i in used))}
+
+
+def _utc_day(epoch_s: float) -> str:
+    import datetime
+
+    return datetime.datetime.fromtimestamp(float(epoch_s), datetime.timezone.utc).strftime("%Y-%m-%d")
 
 
 def run_row(run_dir: str) -> dict:
@@ -305,7 +314,7 @@ def run_row(run_dir: str) -> dict:
         "decisions": int(max(r["env_steps"] for r in rows)), "stopped": ev.get("stopped", "?"),
         "decisions_to_80": hit["env_steps"] if hit else float("nan"), "episodes_to_80": episodes,
         "wall_to_80_s": clock["at"](hit) if hit else float("nan"), "launch_to_train_end_s": clock["to_end"],
-        "launches": clock["launches"], "machines": clock["machines"],
+        "launches": clock["launches"], "machines": clock["machines"], "days": clock["days"],
         "mode": ev["win_rate"], "mode_ci95": ev["win_rate_ci95"], "sampled": ev["sampled"]["win_rate"],
         "episodes": ev["episodes"], "actions": ev.get("actions", "mode"), "resumed": resumed,
         "median_steps_per_s": float(np.median([r["steps_per_s"] for r in rows])) if rows else float("nan"),

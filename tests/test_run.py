@@ -582,6 +582,7 @@ def test_the_comparison_counts_wall_clock_only_where_it_was_measured(full_run, t
     assert "| independent | 1 of 1 | 30.0 min (1 censored) | – |" in text
     assert "| 10.0 min |" in text and "| ≥ 30.0 min (never reached) |" in text and "| – (shared) |" in text
     assert "- kmeans_k4_s1: a test run beside it, 04:01-04:10" in text
+    assert "Launched (UTC days)" not in text  # no launch recorded with its time (_as_seed drops them)
     with open(out / "seeds.csv") as f:
         got = {r["run"]: (r["wall_to_80_s"], r["wall_censored"], r["clock"], r["machine"]) for r in csv.DictReader(f)}
     assert got == {"kmeans_k4_s0": ("602.0", "False", "idle", here), "kmeans_k4_s1": ("", "", "shared", here),
@@ -623,6 +624,15 @@ def test_the_comparison_counts_wall_clock_only_where_it_was_measured(full_run, t
     text = capsys.readouterr().out
     assert "| kmeans_k4 | 2 of 4 (1 summed over its launches, 1 shared, 1 on another machine) |" in text
     assert "| 0.2 min (2 launches) |" in text
+    # the days the measured clocks were launched on: seed 3's recorded launches are dated 1970-01-01;
+    # the reference's launch has no date, so there is no day to set beside it
+    assert "\nLaunched (UTC days): kmeans_k4 1970-01-01.\n" in text and "come from different days" not in text
+    note = comparison._days_note({"independent": [{"days": ["2026-12-22"]}],
+                                  "kmeans_k4": [{"days": ["2026-12-23"]}, {"days": ["2026-12-22"]}],
+                                  "army_grid_k4": [{"days": ["2026-12-23"]}]}, lambda r: True, "independent")
+    assert note.startswith("\nLaunched (UTC days): independent 2026-12-22; kmeans_k4 2026-12-22, 2026-12-23; "
+                           "army_grid_k4 2026-12-23.")
+    assert "independent's clocks and those of army_grid_k4 come from different days" in note
     # the same launches on two machines: no clock
     launches[1]["machine"] = "another machine"
     (runs / "kmeans_k4_s3" / "launch.json").write_text(json.dumps({"processes": 1, "launches": launches}))
