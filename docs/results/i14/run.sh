@@ -199,13 +199,13 @@ case "${1:-}" in
       done
     done
     if [ $# -eq 0 ]; then echo "run.sh lanes: no defense run with a checkpoint under $RUNS/defense" >&2; exit 2; fi
-    python -m experiments.lanes "$@" --episodes 300 --out "$RUNS/defense_lanes"
-    keep defense_lanes ;;
+    python -m experiments.lanes "$@" --episodes 300 --out "$RUNS/defense_lanes_i14"
+    keep defense_lanes_i14 ;;
   report)
     set --
     for m in hill flat defense; do if [ -f "$KEEP/$m/compare/compare.md" ]; then set -- "$@" --compare "$KEEP/$m/compare"; fi; done
     for m in hill flat defense; do if [ -f "$KEEP/ksweep_$m/summary.csv" ]; then set -- "$@" "$KEEP/ksweep_$m"; fi; done
-    if [ -f "$KEEP/defense_lanes/lanes.json" ]; then set -- "$@" --lanes "$KEEP/defense_lanes"; fi
+    if [ -f "$KEEP/defense_lanes_i14/lanes.json" ]; then set -- "$@" --lanes "$KEEP/defense_lanes_i14"; fi
     # the verdicts are hand-written from these runs: $KEEP/claims.md, not the older sweeps' page
     python -m experiments.report --tune "$KEEP/tune_hill" "$@" --claims "$KEEP/claims.md" --out docs ;;
   *) echo "usage: sh docs/results/i14/run.sh tune_hill|hill|flat|defense|ksweep|lanes|report|compare MAP CONFIG...|budget MAP DECISIONS CONFIG...|carry MAP RUN|uncarry MAP RUN" >&2
