@@ -107,7 +107,7 @@ def interleave(map_name: str, grid: list[tuple], repeats: int) -> list[dict]:
     docstring); one row per configuration with its median seconds per update."""
     from marl_cluster import parallel
 
-    parallel.use_host_devices(max(max(g[3] for g in grid), parallel.usable_cores()))
+    parallel.use_host_devices(max(max(g[3] for g in grid), parallel.usable_cores()))  # if JAX is not loaded yet
     import statistics
     import time
 
@@ -158,6 +158,10 @@ def main(argv: list[str] | None = None) -> int:
         m, p, k, b, d, buf = args.one.split(",")
         print(json.dumps(measure(m, p, int(k), int(b), int(d), buf, args.repeats)))
         return 0
+    if args.interleave:
+        # every configuration runs in this process: its devices must be asked for before anything
+        # imports JAX (the map registry below does), or XLA starts with one CPU device
+        parallel.use_host_devices(max(args.devices + [parallel.usable_cores()]))
     from marl_cluster.config import BUFFER_NAMES, PRESETS
     from marl_cluster.sim.maps import get_map
 
