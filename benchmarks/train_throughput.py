@@ -104,10 +104,8 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
 
 def interleave(map_name: str, grid: list[tuple], repeats: int) -> list[dict]:
     """Every configuration of `grid` in this process, their updates timed in turn (see the module
-    docstring); one row per configuration with its median seconds per update."""
-    from marl_cluster import parallel
-
-    parallel.use_host_devices(max(max(g[3] for g in grid), parallel.usable_cores()))  # if JAX is not loaded yet
+    docstring); one row per configuration with its median seconds per update. The caller asks for
+    the devices before JAX loads (`main`)."""
     import statistics
     import time
 

@@ -98,12 +98,12 @@ def _restore_by_path(manager, step: int, abstract):
     import orbax.checkpoint as ocp
 
     meta = manager.item_metadata(step)
-    wanted = {_path_name(p): leaf for p, leaf in jax.tree_util.tree_flatten_with_path(abstract)[0]}
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(abstract)
+    wanted = {_path_name(p): leaf for p, leaf in leaves}
     target = jax.tree_util.tree_map_with_path(lambda p, _: wanted[_path_name(p)], getattr(meta, "tree", meta))
     restored = manager.restore(step, args=ocp.args.StandardRestore(target))
     got = {_path_name(p): leaf for p, leaf in jax.tree_util.tree_flatten_with_path(restored)[0]}
-    paths, treedef = jax.tree_util.tree_flatten_with_path(abstract)
-    return jax.tree_util.tree_unflatten(treedef, [got[_path_name(p)] for p, _ in paths])
+    return jax.tree_util.tree_unflatten(treedef, [got[_path_name(p)] for p, _ in leaves])
 
 
 def _flat_shapes(tree) -> dict[str, tuple]:

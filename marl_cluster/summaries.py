@@ -252,11 +252,12 @@ def run_clock(run_dir: str, rows: list[dict], launch_to_end: float) -> dict:
     nan = float("nan")
     path = os.path.join(run_dir, "launch.json")
     launches = read_json(path).get("launches", []) if os.path.exists(path) else []
+    unknown = {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": [], "days": []}
     if not rows:
-        return {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": [], "days": []}
+        return unknown
     if not launches or launches[0]["from_update"] != 0:
         if _restarts(rows):
-            return {"at": lambda r: nan, "to_end": nan, "launches": 0, "machines": [], "days": []}
+            return unknown
         before = launch_to_end - max(r["wall_s"] for r in rows)
         return {"at": lambda r: r["wall_s"] + before, "to_end": launch_to_end, "launches": 0, "machines": [],
                 "days": []}
