@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import resource
 import sys
 import time
 
@@ -255,6 +256,8 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
             break
     bar.close()
     t_trained = time.time()
+    # before the evaluation compiles its own programs: the training's peak, KiB on Linux
+    rss_trained = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     if status == "disk":
         try:
             ckpt.close()
@@ -280,6 +283,7 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
     summary["train_wall_s"] = time.perf_counter() - t0
     if opts.launched_at is not None:
         summary["launch_to_train_end_s"] = t_trained - opts.launched_at
+    summary["peak_rss_mib_train"] = rss_trained  # this launch's, not summed over resumes
     runs.write_json(os.path.join(out, "eval.json"), summary)
     print(json.dumps(summary))
     return 1 if status == "nan" else 0

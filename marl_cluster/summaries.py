@@ -288,8 +288,9 @@ def _utc_day(epoch_s: float) -> str:
 def run_row(run_dir: str) -> dict:
     """One finished `experiments.run` directory (one seed) as a row of the acceptance table: its map
     and seed, decisions, episodes and wall-clock to the first 80 % training window, how it stopped,
-    launch to the end of training, its evaluation by the mode and sampled (eval.json), and the median
-    of its chunks' decisions/s (metrics.csv `steps_per_s`), which says how fast the machine ran it.
+    launch to the end of training, its evaluation by the mode and sampled (eval.json), the median
+    of its chunks' decisions/s (metrics.csv `steps_per_s`), which says how fast the machine ran it,
+    and its last launch's peak RSS to the end of training in MiB.
 
     A run continued with `--resume` restarts the chunks' clock at each launch (`wall_s` falls back
     in metrics.csv), and eval.json's launch time is the last launch's. Where launch.json records
@@ -319,6 +320,8 @@ def run_row(run_dir: str) -> dict:
         "mode": ev["win_rate"], "mode_ci95": ev["win_rate_ci95"], "sampled": ev["sampled"]["win_rate"],
         "episodes": ev["episodes"], "actions": ev.get("actions", "mode"), "resumed": resumed,
         "median_steps_per_s": float(np.median([r["steps_per_s"] for r in rows])) if rows else float("nan"),
+        # the last launch's peak to the end of training ('' where eval.json predates it)
+        "peak_rss_mib_train": ev.get("peak_rss_mib_train", ""),
     }
 
 

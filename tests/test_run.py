@@ -78,6 +78,7 @@ def test_cli_writes_every_artefact(full_run):
     with open(os.path.join(full_run, "metrics.csv"), newline="") as f:
         chunks_s = float(list(csv.DictReader(f))[-1]["wall_s"])
     assert chunks_s < ev["launch_to_train_end_s"] < 600
+    assert 100 < ev["peak_rss_mib_train"] < 24 * 1024  # JAX alone holds more than 100 MiB
     # the machine it ran on, so that wall-clocks from two machines are never compared
     from marl_cluster import runs
 
@@ -528,6 +529,10 @@ def test_the_comparison_of_single_seed_runs_by_hand(full_run, tmp_path, capsys):
     _as_seed(full_run, runs / "kmeans_k4_s0", 0, [(60, 0.9), (60, 0.9)])  # full window at 120 episodes
     _as_seed(full_run, runs / "kmeans_k4_s1", 1, [(100, 0.85), (100, 0.2)])  # at 100
     _as_seed(full_run, runs / "independent_s0", 0, [(60, 0.0), (60, 0.1), (80, 0.95)])  # window 0.43: never
+    cfg_path = runs / "independent_s0" / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["env"]["decomposition"] = "independent"
+    cfg_path.write_text(json.dumps(cfg))
     out = tmp_path / "cmp"
     assert compare.main([str(runs), "--out", str(out)]) == 0
     text = capsys.readouterr().out
@@ -540,6 +545,8 @@ def test_the_comparison_of_single_seed_runs_by_hand(full_run, tmp_path, capsys):
     s = comparison.config_summary("kmeans_k4", rows["kmeans_k4"], rows["independent"])
     assert s["ratio"].point == pytest.approx(200.0 / 110.0) and s["ratio"].lower_bound
     assert s["episodes_to_80_sd"] == pytest.approx(np.std([120.0, 100.0], ddof=1))
+    # the independent agent's k is its groups, hill's 45 allies, not its config's unused k
+    assert "| kmeans_k4 | kmeans | 4 | " in text and "| independent | independent | 45 | " in text
     assert "| kmeans_k4 | kmeans | " in text and "1.82 (95 % interval" in text and "a lower bound" in text
     assert "seeds only (one numerator seed); 1 of 1 numerator seeds censored: a lower bound)" in text
     assert "≥ 200 (never reached)" in text

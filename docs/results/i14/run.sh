@@ -189,10 +189,10 @@ case "${1:-}" in
       keep "ksweep_$map"
     done ;;
   lanes)
-    # every grouped defense seed whose checkpoints are still here (run directories do not survive a
-    # new machine, and their checkpoints are not kept); the seeds left out are named
+    # every defense seed, grouped and independent, whose checkpoints are still here (run directories
+    # do not survive a new machine, and their checkpoints are not kept); the seeds left out are named
     set --
-    for c in kmeans_k2 kmeans_k4 army_grid_k4; do
+    for c in kmeans_k2 kmeans_k4 army_grid_k4 independent; do
       for d in "$RUNS"/defense/"$c"_s*; do
         [ -d "$d" ] || continue  # not the runs' logs
         if [ -d "$d/checkpoints/latest" ]; then set -- "$@" "$d"; else echo "lanes: $d has no checkpoint, left out"; fi
