@@ -162,13 +162,15 @@ def test_carry_refuses_a_run_still_training(tmp_path):
 
 
 def test_lanes_names_the_seeds_without_checkpoints_and_refuses_when_none_has_one(tmp_path):
-    """`run.sh lanes` plays every grouped defense seed that still has its checkpoints; one whose
-    directory lost them (a new machine keeps only the result files) is named and left out, and with
-    none left it stops with a clear error before anything plays."""
-    (tmp_path / "runs" / "defense" / "kmeans_k2_s0").mkdir(parents=True)
+    """`run.sh lanes` plays every defense seed, grouped or independent, that still has its
+    checkpoints; one whose directory lost them (a new machine keeps only the result files) is named
+    and left out, and with none left it stops with a clear error before anything plays."""
+    for name in ("kmeans_k2_s0", "independent_s1"):
+        (tmp_path / "runs" / "defense" / name).mkdir(parents=True)
     (tmp_path / "runs" / "defense" / "kmeans_k2_s0.log").write_text("a run's log, not a run\n")
     p = chain(tmp_path, "lanes", check=False)
     assert p.returncode == 2
-    assert "lanes: " + str(tmp_path / "runs" / "defense" / "kmeans_k2_s0") + " has no checkpoint, left out" in p.stdout
+    for name in ("kmeans_k2_s0", "independent_s1"):
+        assert "lanes: " + str(tmp_path / "runs" / "defense" / name) + " has no checkpoint, left out" in p.stdout
     assert ".log" not in p.stdout + p.stderr
     assert "no defense run with a checkpoint" in p.stderr
