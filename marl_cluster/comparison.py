@@ -62,7 +62,7 @@ def expand(paths: list[str]) -> list[str]:
 
 def seed_row(run_dir: str) -> dict:
     """One run as a row: `summaries.run_row`'s columns plus its configuration's name, its
-    decomposition and k (the allies' count for the independent agent), the episodes it trained
+    decomposition and k (`run_row`'s groups), the episodes it trained
     on, its episodes to 80 % as a `stats.Censored` (`to80`), and its wall-clock to 80 % in
     seconds (`wall_to80`: a `stats.Censored`, censored at launch-to-end for a seed that never
     got there, and summed over its launches where it was resumed (`summaries.run_clock`); None
@@ -70,7 +70,6 @@ def seed_row(run_dir: str) -> dict:
     (launches on two machines), "shared", with `shared` the reason read from SHARED, or
     "unrecorded"), and the machine it was launched on (`machine`, '' where unrecorded)."""
     from marl_cluster.runs import load_config, read_metrics, run_machine
-    from marl_cluster.sim.maps import scenario_for
 
     row = summaries.run_row(run_dir)
     cfg = load_config(run_dir)
@@ -90,9 +89,7 @@ def seed_row(run_dir: str) -> dict:
         hit = row["wall_to_80_s"]
         wall = (stats.Censored(float(hit), False) if math.isfinite(hit)
                 else stats.Censored(float(row["launch_to_train_end_s"]), True))
-    # the independent agent's config keeps an unused k; its groups are its allies
-    k = scenario_for(cfg.env.sim).n_allies if cfg.env.decomposition == "independent" else cfg.env.k
-    row.update(config=config_name(run_dir), decomposition=cfg.env.decomposition, k=k,
+    row.update(config=config_name(run_dir), decomposition=cfg.env.decomposition, k=row["groups"],
                train_episodes=episodes, to80=stats.censored_episodes(reached if math.isfinite(reached) else None,
                                                                     episodes),
                mode_to80=mode_episodes_to(run_dir, 0.8, episodes), clock=clock, shared=shared, wall_to80=wall,

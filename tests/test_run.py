@@ -533,6 +533,8 @@ def test_the_comparison_of_single_seed_runs_by_hand(full_run, tmp_path, capsys):
     cfg = json.loads(cfg_path.read_text())
     cfg["env"]["decomposition"] = "independent"
     cfg_path.write_text(json.dumps(cfg))
+    ev_path = runs / "independent_s0" / "eval.json"  # as an independent run's: the env's 45 groups
+    ev_path.write_text(json.dumps(dict(json.loads(ev_path.read_text()), k=45)))
     out = tmp_path / "cmp"
     assert compare.main([str(runs), "--out", str(out)]) == 0
     text = capsys.readouterr().out
@@ -545,7 +547,7 @@ def test_the_comparison_of_single_seed_runs_by_hand(full_run, tmp_path, capsys):
     s = comparison.config_summary("kmeans_k4", rows["kmeans_k4"], rows["independent"])
     assert s["ratio"].point == pytest.approx(200.0 / 110.0) and s["ratio"].lower_bound
     assert s["episodes_to_80_sd"] == pytest.approx(np.std([120.0, 100.0], ddof=1))
-    # the independent agent's k is its groups, hill's 45 allies, not its config's unused k
+    # the independent agent's k is its groups (eval.json's), hill's 45 allies, not its config's unused k
     assert "| kmeans_k4 | kmeans | 4 | " in text and "| independent | independent | 45 | " in text
     assert "| kmeans_k4 | kmeans | " in text and "1.82 (95 % interval" in text and "a lower bound" in text
     assert "seeds only (one numerator seed); 1 of 1 numerator seeds censored: a lower bound)" in text
