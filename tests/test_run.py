@@ -786,7 +786,9 @@ def _saved_update(out) -> int:
 
 
 def _assert_same_run(got, want):
-    """Bit-equal latest and best parameters, row-equal metrics (timing aside), equal evaluations."""
+    """Bit-equal latest and best parameters, row-equal metrics (timing aside), equal evaluations (the
+    machine's measurements aside: wall-clock, and the peak memory, which a resumed process's fresh
+    compile and the killed one's allocator make differ)."""
     import jax
 
     from marl_cluster import runs
@@ -798,7 +800,7 @@ def _assert_same_run(got, want):
         for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert rows_of(os.path.join(got, "metrics.csv")) == rows_of(os.path.join(want, "metrics.csv"))
-    timing = ("train_wall_s", "launch_to_train_end_s")
+    timing = ("train_wall_s", "launch_to_train_end_s", "peak_rss_mib_train")
     assert ({k: v for k, v in read_eval(got).items() if k not in timing}
             == {k: v for k, v in read_eval(want).items() if k not in timing})
 
