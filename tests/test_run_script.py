@@ -174,3 +174,10 @@ def test_lanes_names_the_seeds_without_checkpoints_and_refuses_when_none_has_one
         assert "lanes: " + str(tmp_path / "runs" / "defense" / name) + " has no checkpoint, left out" in p.stdout
     assert ".log" not in p.stdout + p.stderr
     assert "no defense run with a checkpoint" in p.stderr
+
+
+def test_ksweep_refuses_a_map_it_does_not_sweep_before_anything_runs(tmp_path):
+    p = chain(tmp_path, "ksweep", "flat", "moon", check=False)  # (no grid either: the map is checked first)
+    assert p.returncode == 2
+    assert "run.sh ksweep: map 'moon' is not one of hill, flat, defense" in p.stderr
+    assert not (tmp_path / "runs").exists()

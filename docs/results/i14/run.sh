@@ -5,7 +5,7 @@
 #   sh docs/results/i14/run.sh hill         # step 2: every configuration to convergence, at its pick
 #   sh docs/results/i14/run.sh flat         # step 3
 #   sh docs/results/i14/run.sh defense      # step 4
-#   sh docs/results/i14/run.sh ksweep       # step 5: k = 1, 2, 3, 4, 6, 8 on every map
+#   sh docs/results/i14/run.sh ksweep [MAP...]  # step 5: k = 1, 2, 3, 4, 6, 8 on every map (or MAPs)
 #   sh docs/results/i14/run.sh lanes        # step 6: defense's behaviour
 #   sh docs/results/i14/run.sh report       # docs/results.md from what is kept
 #   sh docs/results/i14/run.sh compare MAP CONFIG...   # what hill/flat/defense do, for any map
@@ -180,8 +180,14 @@ case "${1:-}" in
            if [ -f "$RUNS/$2/$3/config.json" ]; then echo "run.sh uncarry: $RUNS/$2/$3 exists; remove it first to take the pack's state" >&2; exit 2; fi
            uncarry "$2" "$3" ;;
   ksweep)
+    # one map a sitting fits (about 1.4 h each): `ksweep flat` runs flat's only; a map's files are
+    # kept when its sweep ends, and a stopped sweep resumes with its finished configurations skipped
+    shift; maps=${*:-hill flat defense}
+    for map in $maps; do
+      case $map in hill|flat|defense) ;; *) echo "run.sh ksweep: map '$map' is not one of hill, flat, defense" >&2; exit 2 ;; esac
+    done
     km=$(pick kmeans)  # (in the command line below a failed pick would go unnoticed)
-    for map in hill flat defense; do
+    for map in $maps; do
       restore "ksweep_$map"
       resume=""; if [ -f "$RUNS/ksweep_$map/sweep.json" ]; then resume="--resume"; fi
       python -m experiments.sweep "$map" --k 1 2 3 4 6 8 --seeds 3 --total-steps 4e5 $km \
@@ -208,6 +214,6 @@ case "${1:-}" in
     if [ -f "$KEEP/defense_lanes_i14/lanes.json" ]; then set -- "$@" --lanes "$KEEP/defense_lanes_i14"; fi
     # the verdicts are hand-written from these runs: $KEEP/claims.md, not the older sweeps' page
     python -m experiments.report --tune "$KEEP/tune_hill" "$@" --claims "$KEEP/claims.md" --out docs ;;
-  *) echo "usage: sh docs/results/i14/run.sh tune_hill|hill|flat|defense|ksweep|lanes|report|compare MAP CONFIG...|budget MAP DECISIONS CONFIG...|carry MAP RUN|uncarry MAP RUN" >&2
+  *) echo "usage: sh docs/results/i14/run.sh tune_hill|hill|flat|defense|ksweep [MAP...]|lanes|report|compare MAP CONFIG...|budget MAP DECISIONS CONFIG...|carry MAP RUN|uncarry MAP RUN" >&2
      exit 2 ;;
 esac
