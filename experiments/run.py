@@ -18,7 +18,7 @@ import os
 import sys
 import time
 
-from marl_cluster import cli, run_loop, runs
+from marl_cluster import cli, config, run_loop, runs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,8 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = cli.ArgumentParser(prog="python -m experiments.run", description=__doc__.splitlines()[0],
                             formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("map", nargs="?", default="hill")
-    ap.add_argument("--decomposition", default="kmeans", help="kmeans | independent | grid")
-    ap.add_argument("--k", type=int, default=4, help="groups (kmeans, grid)")
+    ap.add_argument("--decomposition", default="kmeans", help=" | ".join(config.DECOMPOSITIONS))
+    ap.add_argument("--k", type=int, default=4, help="groups (every decomposition but independent)")
     ap.add_argument("--preset", default="fast", help="paper | fast | smoke")
     ap.add_argument("--battles", type=int, default=None, help="battles side by side (default 256)")
     ap.add_argument("--total-steps", default=None, help="environment decisions to train for")
@@ -97,13 +97,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         ap.error(str(e))
     try:
-        from marl_cluster.config import config_to_dict
-
         devices = run_loop.mesh_devices(args.devices)
         parallel.check_divisible("--battles (n_battles)", cfg.env.sim.n_battles, len(devices))
         if distributed.is_primary():
             runs.check_writable(out)
-            resume = runs.prepare_run_dir(out, config_to_dict(cfg), args.resume)
+            resume = runs.prepare_run_dir(out, config.config_to_dict(cfg), args.resume)
             runs.write_launch(out, dist.num_processes, devices)
         distributed.check_shared_dir(out)  # a hang otherwise, at the first checkpoint
         if resume and os.path.exists(os.path.join(out, "metrics.csv")):
