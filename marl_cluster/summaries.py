@@ -318,8 +318,8 @@ def run_row(run_dir: str) -> dict:
         "wall_to_80_s": clock["at"](hit) if hit else float("nan"), "launch_to_train_end_s": clock["to_end"],
         "launches": clock["launches"], "machines": clock["machines"], "days": clock["days"],
         # the env's groups as eval.json has them (ClusterEnv.n_groups): the independent agent's config
-        # keeps an unused k, its groups are its allies
-        "groups": ev.get("k", cfg.env.k),
+        # keeps an unused k, its groups are its allies, so the config's k is no fallback
+        "groups": ev["k"],
         "mode": ev["win_rate"], "mode_ci95": ev["win_rate_ci95"], "sampled": ev["sampled"]["win_rate"],
         "episodes": ev["episodes"], "actions": ev.get("actions", "mode"), "resumed": resumed,
         "median_steps_per_s": float(np.median([r["steps_per_s"] for r in rows])) if rows else float("nan"),
