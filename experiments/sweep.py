@@ -16,7 +16,7 @@ directory with all of `experiments.run`'s artefacts and a `train.log`. The sweep
   * curves.png       the paper's Figure 3 (metrics.plot_curves): return and win rate over the last
                      100 episodes against steps, a thin line per seed under their mean
   * curves_episodes.png  the same against episodes, the paper's axis
-  * vs_k.png         final win rate, steps to 80 % and wall-clock against k
+  * vs_k.png         final win rate (seeds' min–max), episodes to 80 % (seeds that got there) and wall-clock against k
 """
 
 from __future__ import annotations

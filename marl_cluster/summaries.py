@@ -185,42 +185,62 @@ def markdown_table(summary: list[dict], scripted: dict | None) -> str:
 
 
 def plot_vs_k(summary: list[dict], scripted: dict | None, path: str, map_name: str) -> None:
-    """Final win rate, steps to 80 % and train wall-clock against the number of groups."""
+    """Final win rate (mean, with the seeds' min–max as bars), episodes to 80 % (the median over
+    the seeds that got there, each point labelled with how many of its seeds did) and train
+    wall-clock against the number of groups."""
+    import math
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    panels = (("final_win_mean", "final win rate"), ("steps_to_80_median", "steps to 80 % win rate"),
+    panels = (("final_win_mean", "final win rate"), ("episodes_to_80_median", "episodes to 80 % win rate"),
               ("train_wall_s", "training wall-clock (s)"))
-    import math
-
     for ax, (key, label) in zip(axes, panels):
-        if not any(math.isfinite(s[key]) for s in summary):
+        if not any(math.isfinite(s.get(key, math.nan)) for s in summary):
             ax.text(0.5, 0.5, "no configuration\ngot there", ha="center", va="center", transform=ax.transAxes)
             ax.set_xlabel("groups k")
             ax.set_ylabel(label)
             continue
-        for dec, marker in (("kmeans", "o-"), ("independent", "s"), ("grid", "^"), ("army_grid", "v")):
-            pts = sorted((s["k"], s[key]) for s in summary if s["decomposition"] == dec)
-            if pts:
-                ax.plot([p[0] for p in pts], [p[1] for p in pts], marker, label=dec)
+        for n, (dec, marker) in enumerate((("kmeans", "o-"), ("independent", "s"), ("grid", "^"),
+                                           ("army_grid", "v"))):
+            rows = sorted((s for s in summary if s["decomposition"] == dec), key=lambda s: s["k"])
+            if not rows:
+                continue
+            ks, ys = [s["k"] for s in rows], [s.get(key, math.nan) for s in rows]
+            ax.plot(ks, ys, marker, color=f"C{n}", label=dec)
+            if key == "final_win_mean":
+                # min–max over the seeds, not an SD: with 3 all-or-nothing seeds an SD bar leaves [0, 1]
+                lo = [max(y - s["final_win_min"], 0.0) for s, y in zip(rows, ys)]
+                hi = [max(s["final_win_max"] - y, 0.0) for s, y in zip(rows, ys)]
+                ax.errorbar(ks, ys, yerr=[lo, hi], fmt="none", ecolor=f"C{n}", capsize=3)
+            if key == "episodes_to_80_median":
+                # the median hides the seeds that never got there: say how many did
+                for s, y in zip(rows, ys):
+                    tag = f"{s['seeds_reaching_80']}/{s['seeds']}"
+                    if math.isfinite(y):
+                        ax.annotate(tag, (s["k"], y), textcoords="offset points", xytext=(0, 6), ha="center",
+                                    fontsize=7)
+                    else:  # no seed got there: the tag alone, at the foot of the panel
+                        ax.annotate(tag, (s["k"], 0.03), xycoords=("data", "axes fraction"), ha="center",
+                                    fontsize=7, color=f"C{n}")
         if key == "final_win_mean":
-            errs = [(s["k"], s["final_win_std"], s[key]) for s in summary if s["decomposition"] == "kmeans"]
-            ax.errorbar([e[0] for e in errs], [e[2] for e in errs], yerr=[e[1] for e in errs], fmt="none",
-                        ecolor="C0", capsize=3)
             if scripted:
                 for policy, style in (("blob", ":"), ("reference", "--")):
                     if policy in scripted:
                         ax.axhline(scripted[policy]["win_rate"], color="k", ls=style, lw=1, label=f"scripted {policy}")
             ax.set_ylim(-0.02, 1.02)
         ax.set_xscale("log", base=2)
+        ks_all = [s["k"] for s in summary]
+        ax.set_xlim(min(ks_all) / 1.25, max(ks_all) * 1.25)  # every panel over every k, got there or not
         ax.set_xlabel("groups k (log scale)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"{map_name}: the cluster count k (steps to 80 %: median over the seeds that got there)")
+    fig.suptitle(f"{map_name}: the cluster count k (bars: the seeds' min–max; "
+                 "episodes to 80 %: median over the seeds that got there, labelled how many did)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
