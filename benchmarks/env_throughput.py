@@ -62,6 +62,7 @@ def measure(map_name: str, batch: int, devices: int, chunk: int, ticks: int, fra
     parallel.check_divisible("batch", batch, len(devs))
     controller = scripted.blob if scaled else scripted.get_controller("blob", map_name)
     n_dec = max(1, ticks // frame_skip)
+    chunk = chunk or parallel.cache_battles(scenario.n_allies + scenario.n_enemies)
 
     def run(state):
         def body(s, _):
@@ -81,7 +82,7 @@ def measure(map_name: str, batch: int, devices: int, chunk: int, ticks: int, fra
         "allies": scenario.n_allies,
         "enemies": scenario.n_enemies,
         "devices": len(devs),
-        "chunk": chunk,
+        "chunk": parallel.chunk_size(batch // len(devs), chunk),  # battles a device steps at a time
         "ticks": n_dec * frame_skip,
         "world_steps_per_s": batch * n_dec * frame_skip / median,
         "compile_s": compile_s,
@@ -114,6 +115,7 @@ def measure_decision(map_name: str, batch: int, devices: int, resolution: int, k
         sim = SimConfig(map=map_name, n_battles=batch, frame_skip=frame_skip)
         env = ClusterEnv(EnvConfig(sim=sim, k=k, resolution=resolution))
     params = env.default_params()
+    chunk = chunk or parallel.cache_battles(env.scenario.n_allies + env.scenario.n_enemies)
     devs = parallel.resolve_devices(devices)
     parallel.check_divisible("batch", batch, len(devs))
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
@@ -178,6 +180,7 @@ def measure_jaxmarl(map_name: str, batch: int, devices: int, resolution: int, k:
         sim = SimConfig(map=map_name, n_battles=batch, frame_skip=frame_skip)
         adapter = JaxMARLClusterEnv(JaxMARLConfig(EnvConfig(sim=sim, k=k, resolution=resolution)))
     env, params = adapter.base, adapter.params
+    chunk = chunk or parallel.cache_battles(env.scenario.n_allies + env.scenario.n_enemies)
     devs = parallel.resolve_devices(devices)
     parallel.check_divisible("batch", batch, len(devs))
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
@@ -248,6 +251,7 @@ def measure_vs_smax(batch: int, devices: int, ticks: int, repeats: int, chunk: i
 
     scenario = maps.make_scenario("flat", 45, 45)
     controller = scripted.get_controller("blob", "flat")
+    chunk = chunk or parallel.cache_battles(90)
 
     def ours(state):
         def body(s, _):
@@ -331,7 +335,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batches", nargs="+", type=int, default=[256, 1024, 4096])
     ap.add_argument("--devices", nargs="+", type=int, default=[parallel.usable_cores()],
                     help="device counts to compare (default: one per core)")
-    ap.add_argument("--chunk", type=int, default=128, help="battles per cache chunk")
+    ap.add_argument("--chunk", type=int, default=0,
+                    help="battles a device steps at a time (0, the default: by army size, about 1.5M "
+                         "unit pairs a chunk, parallel.cache_battles)")
     ap.add_argument("--ticks", type=int, default=320, help="world ticks timed per run")
     ap.add_argument("--frame-skip", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=3)
@@ -369,6 +375,8 @@ def main(argv: list[str] | None = None) -> int:
             get_map(m)
         except ValueError as e:
             ap.error(str(e))
+    if args.chunk < 0:
+        ap.error(f"--chunk must be 0 (by army size) or a positive number of battles, got {args.chunk}")
     for b in args.batches:
         if b < 1:
             ap.error(f"--batches must be positive, got {b}")

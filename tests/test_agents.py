@@ -515,6 +515,27 @@ def test_the_update_is_a_function_of_its_state(tiny):
     assert int(ma.wins + ma.losses + ma.timeouts) == int(ma.episodes)
 
 
+def test_the_rollout_in_cache_chunks_equals_it_whole(tiny, monkeypatch):
+    """With a pair budget small enough for chunks of 2 battles (large armies get them by
+    themselves, `parallel.cache_battles`), the rollout steps its battles in chunks and plays the
+    same battles: the same rewards, ends and positions to float rounding."""
+    from marl_cluster import parallel
+
+    tr, state, _, _ = tiny
+    parts = tr.parts
+    whole = jax.jit(lambda s: train.rollout(parts, s))(state)
+    assert train.battles_per_chunk(parts) == N_BATTLES
+    sc = parts.env.scenario
+    monkeypatch.setattr(parallel, "PAIR_BUDGET", 2 * (sc.n_allies + sc.n_enemies) ** 2)
+    assert train.battles_per_chunk(parts) == 2
+    chunked = jax.jit(lambda s: train.rollout(parts, s))(state)
+    for a, b in ((whole.traj.reward, chunked.traj.reward), (whole.carry.env_state.battle.pos,
+                                                            chunked.carry.env_state.battle.pos)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(whole.traj.done), np.asarray(chunked.traj.done))
+    np.testing.assert_array_equal(np.asarray(whole.traj.raw_action), np.asarray(chunked.traj.raw_action))
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [({"preset": "huge"}, "preset"), ({"lr": -1e-3}, "lr"), ({"n_minibatches": 7}, "n_minibatches"),

@@ -223,13 +223,19 @@ parallel.use_host_devices(2)
 import jax, numpy as np
 from marl_cluster.agents import train
 from marl_cluster.env import default_train_config
+BUDGET = parallel.PAIR_BUDGET
 out = {}
 for name, m, kw, extra in (("units_buffer", "skirmish", {}, {"buffer": "units"}),
                            ("kmeans_learned", "crossfire", {"decomposition": "kmeans_learned", "k": 2}, {}),
-                           ("two_seeds", "skirmish", {}, {"n_seeds": 2})):
+                           ("two_seeds", "skirmish", {}, {"n_seeds": 2}),
+                           ("cache_chunks", "skirmish", {}, {"n_seeds": 2})):
     cfg = default_train_config(m, "smoke", n_battles=8, **kw)
     cfg = dataclasses.replace(cfg, n_steps=4, n_minibatches=2, n_epochs=2, total_steps=96, seed=3, **extra)
     params = {}
+    # a pair budget small enough that each device steps its battles 2 at a time (train.step_battles
+    # under shard_map on 2 devices), as armies past ~110 units do by themselves
+    sc = train.make_parts(cfg).env.scenario
+    parallel.PAIR_BUDGET = 2 * (sc.n_allies + sc.n_enemies) ** 2 if name == "cache_chunks" else BUDGET
     for nd in (1, 2):
         c = train.compile_trainer(train.make_train(cfg), jax.devices()[:nd])
         s = c.init()
@@ -241,17 +247,17 @@ print(json.dumps(out))
 """
 
 
-@pytest.mark.slow  # three small trainers compiled twice each, in a 2-device process: ~2 min on 2 cores
+@pytest.mark.slow  # four small trainers compiled twice each, in a 2-device process: ~3 min on 2 cores
 def test_the_sharded_gradient_equals_one_device_for_each_path():
     """`train.sharded_gradient` (2 devices) against the plain gradient (1 device), two updates each:
     the unit buffer (its mask read without re-rasterising), the learned clustering's extra agent
-    column, and two vmapped seeds. The categorical heads make the loss exact, so only the
-    reduction order differs."""
+    column, two vmapped seeds, and two seeds whose rollout steps each device's battles in chunks.
+    The categorical heads make the loss exact, so only the reduction order differs."""
     import json
 
     r = subprocess.run([sys.executable, "-c", SHARDED_PROBE], env=_env(), cwd=ROOT, capture_output=True, text=True,
                        timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     diffs = json.loads(r.stdout.strip().splitlines()[-1])
-    assert set(diffs) == {"units_buffer", "kmeans_learned", "two_seeds"}
+    assert set(diffs) == {"units_buffer", "kmeans_learned", "two_seeds", "cache_chunks"}
     assert all(d < 1e-5 for d in diffs.values()), diffs

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from marl_cluster import parallel
 from marl_cluster.agents import networks, ppo
 from marl_cluster.config import TrainConfig
 from marl_cluster.control.decompose import Groups
@@ -254,6 +255,10 @@ class Parts:
     # which all-reduces the Bi-LSTM's weight gradients inside its scan, once per group and
     # direction; across processes each all-reduce costs milliseconds (docs/performance.md).
     mesh: object = None
+    # The mesh the battle axis is sharded over (2 or more devices, with or without BatchNorm), set
+    # by `compile_trainer`, so that the rollout can step each device's own battles in cache-sized
+    # chunks (`step_battles`). None: one device.
+    battle_mesh: object = None
 
     @property
     def n_battles(self) -> int:
@@ -307,6 +312,40 @@ def init(parts: Parts, key: jax.Array) -> TrainState:
     )
 
 
+def battles_per_chunk(parts: Parts) -> int:
+    """How many of its battles each device steps at a time in the rollout (`step_battles`)."""
+    local = parts.n_battles // (1 if parts.battle_mesh is None else parts.battle_mesh.size)
+    sc = parts.env.scenario
+    return parallel.chunk_size(local, parallel.cache_battles(sc.n_allies + sc.n_enemies))
+
+
+def step_battles(parts: Parts, keys: jax.Array, env_state, actions):
+    """`env.step` over the [B] battles, each device's battles a cache-sized chunk at a time.
+
+    The collision pass's [U, U] pair arrays are materialised for every battle it is handed, so
+    past about 110 units 128 battles no longer fit the caches (`parallel.cache_battles`). Below
+    that every device steps its battles at once, the program the trainer always ran; above it,
+    `jax.shard_map` gives each device its own battles and `parallel.in_chunks` walks them, since
+    a `lax.map` over the sharded battle axis itself would gather it onto one device.
+    """
+    step = jax.vmap(parts.env.step, in_axes=(0, 0, 0, None))
+    mesh = parts.battle_mesh
+    chunk = battles_per_chunk(parts)
+    if chunk == parts.n_battles // (1 if mesh is None else mesh.size):
+        return step(keys, env_state, actions, parts.env_params)
+
+    def in_chunks(args):
+        return parallel.in_chunks(lambda a: step(*a, parts.env_params), args, chunk)
+
+    if mesh is None:
+        return in_chunks((keys, env_state, actions))
+    from jax.sharding import PartitionSpec
+
+    by_battle = PartitionSpec(parallel.BATTLE_AXIS)
+    return jax.shard_map(in_chunks, mesh=mesh, in_specs=(by_battle,), out_specs=by_battle,
+                         check_vma=False)((keys, env_state, actions))
+
+
 def rollout(parts: Parts, state: TrainState) -> Rollout:
     """`n_steps` decisions in every battle under the current policy (sampled actions)."""
     variables = variables_of(parts, state.params, state.batch_stats)
@@ -318,9 +357,8 @@ def rollout(parts: Parts, state: TrainState) -> Rollout:
         logits, value, _ = forward(parts, variables, jax.vmap(buffer.load)(source), train=False)
         raw = parts.dist.sample_no_postprocessing(logits, k_act)  # [B, G, D]
         log_prob = parts.dist.log_prob(logits, raw)  # [B, G]
-        _, env_state, reward, done, info = jax.vmap(parts.env.step, in_axes=(0, 0, 0, None))(
-            jax.random.split(k_env, parts.n_battles), carry.env_state, parts.dist.postprocess(raw), parts.env_params
-        )
+        _, env_state, reward, done, info = step_battles(
+            parts, jax.random.split(k_env, parts.n_battles), carry.env_state, parts.dist.postprocess(raw))
         t = Transition(source=source, raw_action=raw, log_prob=log_prob, value=value, reward=reward, done=done,
                        info=info)
         return RolloutCarry(env_state=env_state, key=key), t
@@ -397,8 +435,6 @@ def psum_flat(tree, axis_name: str | None = None):
     array, each a few milliseconds whatever its size. The gradient of the `fast` network is 46
     arrays, so a psum of the tree cost about 0.2 s per minibatch step over two processes, half of
     each update (docs/performance.md); one vector is one call."""
-    from marl_cluster import parallel
-
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     flat = jax.lax.psum(jnp.concatenate([jnp.ravel(x).astype(jnp.float32) for x in leaves]),
                         axis_name or parallel.BATTLE_AXIS)
@@ -421,8 +457,6 @@ def sharded_gradient(parts: Parts, params: dict, mb: Batch, key: jax.Array, ent_
     with k = 4, 90 of 91 with 45 groups), and across processes each costs milliseconds. With
     tanh-Gaussian heads the entropy's sample draws its own bits on each device."""
     from jax.sharding import PartitionSpec
-
-    from marl_cluster import parallel
 
     ax = parallel.BATTLE_AXIS
     psum = functools.partial(jax.lax.psum, axis_name=ax)
@@ -618,8 +652,6 @@ def compile_trainer(trainer: Trainer, devices) -> Compiled:
     """Shard `trainer` over `devices` (a list of jax devices; the battles must divide evenly)."""
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    from marl_cluster import parallel
-
     n_battles = trainer.config.env.sim.n_battles
     parallel.check_divisible("n_battles", n_battles, len(devices))
     mesh = Mesh(list(devices), (parallel.BATTLE_AXIS,))
@@ -638,8 +670,11 @@ def compile_trainer(trainer: Trainer, devices) -> Compiled:
     sharding = sharding.replace(env_state=jax.tree_util.tree_map(lambda _: by_battle, shape.env_state))
     init = jax.jit(init_all, out_shardings=sharding)
     one_update = trainer.update
-    if len(devices) > 1 and not trainer.parts.batch_norm:  # each device's gradient, then one all-reduce
-        one_update = functools.partial(update, dataclasses.replace(trainer.parts, mesh=mesh))
+    if len(devices) > 1:
+        parts = dataclasses.replace(trainer.parts, battle_mesh=mesh)
+        if not parts.batch_norm:  # each device's gradient, then one all-reduce
+            parts = dataclasses.replace(parts, mesh=mesh)
+        one_update = functools.partial(update, parts)
     update_all = jax.jit(jax.vmap(one_update), in_shardings=(sharding,), out_shardings=(sharding, replicated))
     stack = jax.jit(lambda ms: jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *ms), out_shardings=replicated)
 

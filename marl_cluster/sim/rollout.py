@@ -85,11 +85,12 @@ def n_decisions(scenario: Scenario, frame_skip: int) -> int:
 
 
 def batched_decision_step(
-    state: BattleState, scenario: Scenario, controller: Controller, frame_skip: int, chunk: int = 128
+    state: BattleState, scenario: Scenario, controller: Controller, frame_skip: int, chunk: int | None = None
 ) -> tuple[BattleState, StepInfo]:
-    """`decision_step` for a [B] batch of battles, `chunk` battles at a time (see `in_chunks`)."""
+    """`decision_step` for a [B] batch of battles, `chunk` battles at a time (see `in_chunks`;
+    None: `parallel.cache_battles` of the battle's units)."""
     step = jax.vmap(lambda s: decision_step(s, scenario, controller, frame_skip))
-    return parallel.in_chunks(step, state, chunk)
+    return parallel.in_chunks(step, state, chunk or parallel.cache_battles(state.pos.shape[1]))
 
 
 def make_play(
@@ -97,7 +98,7 @@ def make_play(
     controller: Controller,
     n_battles: int,
     frame_skip: int = 8,
-    chunk: int = 128,
+    chunk: int | None = None,
     devices: list | None = None,
 ) -> Callable[[jax.Array], BattleState]:
     """A jitted `key -> final states [B]` that plays `n_battles` episodes to their end, the battles
