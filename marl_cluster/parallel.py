@@ -61,10 +61,10 @@ def check_divisible(field: str, n_battles: int, n_devices: int) -> None:
 # A battle's collision pass works on [U, U] float32 pair arrays, and XLA materialises each one for
 # the whole batch of battles it is handed; past the caches the tick turns memory-bound. On one
 # device of the AMD EPYC (2026-12-25, docs/performance.md) the tick ran fastest at about 1M pairs
-# a chunk: 180 v 180 (U = 360) 1.5-1.8x faster in chunks of 8 battles than of 32, 90 v 90 2.2x in
-# chunks of 32 than of 128, while 45 v 45 ran alike at 64, 128 and 256. The budget is set a little
-# above 1M so that the 45-v-45 maps' 128 battles a device (up to U = 110) stay one chunk, as they
-# were measured and trained before it.
+# a chunk: 180 v 180 (U = 360) 1.4-1.8x faster in chunks of 8 battles than of 32, 90 v 90 1.7-2.9x
+# in chunks of 32 than of 128, while 45 v 45 ran alike (within the drift) at 64, 128 and 256. The
+# budget is set a little above 1M so that the 45-v-45 maps' 128 battles a device (up to U = 110)
+# stay one chunk, as they were measured and trained before it.
 PAIR_BUDGET = 3 * 2**19
 
 
