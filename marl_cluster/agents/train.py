@@ -312,11 +312,15 @@ def init(parts: Parts, key: jax.Array) -> TrainState:
     )
 
 
+def local_battles(parts: Parts) -> int:
+    """The battles each device holds."""
+    return parts.n_battles // (1 if parts.battle_mesh is None else parts.battle_mesh.size)
+
+
 def battles_per_chunk(parts: Parts) -> int:
     """How many of its battles each device steps at a time in the rollout (`step_battles`)."""
-    local = parts.n_battles // (1 if parts.battle_mesh is None else parts.battle_mesh.size)
     sc = parts.env.scenario
-    return parallel.chunk_size(local, parallel.cache_battles(sc.n_allies + sc.n_enemies))
+    return parallel.chunk_size(local_battles(parts), parallel.cache_battles(sc.n_allies + sc.n_enemies))
 
 
 def step_battles(parts: Parts, keys: jax.Array, env_state, actions):
@@ -331,7 +335,7 @@ def step_battles(parts: Parts, keys: jax.Array, env_state, actions):
     step = jax.vmap(parts.env.step, in_axes=(0, 0, 0, None))
     mesh = parts.battle_mesh
     chunk = battles_per_chunk(parts)
-    if chunk == parts.n_battles // (1 if mesh is None else mesh.size):
+    if chunk == local_battles(parts):
         return step(keys, env_state, actions, parts.env_params)
 
     def in_chunks(args):
