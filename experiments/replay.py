@@ -1,6 +1,11 @@
 """Render one battle to a GIF: terrain, units by team and health, shots, time and outcome.
 
-    python -m experiments.replay hill --policy blob --out hill.gif
+    python -m experiments.replay hill --policy blob --out hill.gif      # a scripted army
+    python -m experiments.replay runs/hill --out hill_trained.gif       # a trained run's policy
+
+A run directory's battle is played by its policy through the environment (its mode unless
+`--sample`), and drawn with the policy's groups: each ally in its group's colour, each group's
+order as a dotted line from its centre to an x at its target.
 """
 
 from __future__ import annotations
@@ -16,24 +21,41 @@ from marl_cluster.sim.scripted import POLICIES
 
 def main(argv: list[str] | None = None) -> int:
     ap = cli.ArgumentParser(prog="python -m experiments.replay", description=__doc__.splitlines()[0])
-    ap.add_argument("map", help=f"map name ({', '.join(sorted(MAPS))})")
-    ap.add_argument("--policy", default="blob", help=f"scripted army ({', '.join(POLICIES)})")
-    ap.add_argument("--out", default=None, help="GIF path (default: MAP_POLICY.gif)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--frame-skip", type=int, default=8)
+    ap.add_argument("map", help=f"map name ({', '.join(sorted(MAPS))}) or a run directory of experiments.run")
+    ap.add_argument("--policy", default="blob", help=f"scripted army, for a map ({', '.join(POLICIES)})")
+    ap.add_argument("--out", default=None, help="GIF path (default: MAP_POLICY.gif, or RUN/replay_sS.gif)")
+    ap.add_argument("--seed", type=int, default=0, help="the battle's random seed")
+    ap.add_argument("--frame-skip", type=int, default=8, help="world ticks per order, for a scripted army")
     ap.add_argument("--every", type=int, default=4, help="world ticks per GIF frame")
+    ap.add_argument("--checkpoint", default="latest", choices=["latest", "best"], help="for a run directory")
+    ap.add_argument("--run-seed", type=int, default=0, help="for a run directory: which of its seeds plays")
+    ap.add_argument("--sample", action="store_true",
+                    help="for a run directory: sample actions as in training instead of taking the mode")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="for a run directory: play it under a changed config, e.g. env.sim.live_enemies=40")
     args = ap.parse_args(argv)
-    if args.map not in MAPS:
-        ap.error(f"map {args.map!r} is unknown; known maps: {', '.join(sorted(MAPS))}")
+    if args.frame_skip < 1 or args.every < 1:
+        ap.error(f"--frame-skip and --every must be >= 1, got {args.frame_skip} and {args.every}")
+    is_run = os.path.isdir(args.map)
+    if not is_run and args.map not in MAPS:
+        ap.error(f"map {args.map!r} is unknown and not a run directory; known maps: {', '.join(sorted(MAPS))}")
+    run_only = [f for f, on in (("--checkpoint best", args.checkpoint != "latest"), ("--run-seed", args.run_seed != 0),
+                                ("--sample", args.sample), ("--set", bool(args.set))) if on]
+    if not is_run and run_only:
+        ap.error(f"{', '.join(run_only)}: for a run directory, and {args.map!r} is a map")
+    if is_run and args.policy != "blob":
+        ap.error("--policy is for a map: a run directory is played by its own policy")
+    out = args.out or (os.path.join(args.map, f"replay_s{args.run_seed}.gif") if is_run
+                       else f"{args.map}_{args.policy}.gif")
+    if os.path.dirname(out) and not os.path.isdir(os.path.dirname(out)):
+        ap.error(f"--out {out}: the directory {os.path.dirname(out)} does not exist")
+    if is_run:
+        return replay_run(ap, args, out)
+
     try:
         controller = scripted.get_controller(args.policy, args.map)  # names the policies the map has
     except ValueError as e:
         ap.error(str(e))
-    if args.frame_skip < 1 or args.every < 1:
-        ap.error(f"--frame-skip and --every must be >= 1, got {args.frame_skip} and {args.every}")
-    out = args.out or f"{args.map}_{args.policy}.gif"
-    if os.path.dirname(out) and not os.path.isdir(os.path.dirname(out)):
-        ap.error(f"--out {out}: the directory {os.path.dirname(out)} does not exist")
 
     import jax
 
@@ -46,6 +68,38 @@ def main(argv: list[str] | None = None) -> int:
     n = render.save_gif(out, scenario, states, infos, every=args.every, title=f"{args.map} / {args.policy}")
     final = int(states.outcome[-1])
     print(f"wrote {out}: {n} frames, outcome {OUTCOME_NAMES[final]}")
+    return 0
+
+
+def replay_run(ap, args, out: str) -> int:
+    """One battle of a run directory's policy, with its groups drawn."""
+    from marl_cluster import runs
+
+    try:
+        # a bad config.json, --set or --run-seed stops here, before any compile
+        cfg = runs.apply_overrides(runs.load_config(args.map), args.set)
+        if not 0 <= args.run_seed < cfg.n_seeds:
+            raise ValueError(f"--run-seed {args.run_seed} is out of range: the run has {cfg.n_seeds} seed(s), "
+                             f"so it is in [0, {cfg.n_seeds - 1}]")
+    except ValueError as e:
+        ap.error(str(e))
+
+    import jax
+
+    from marl_cluster import evaluation
+    from marl_cluster.sim.render import OUTCOME_NAMES
+
+    try:
+        cfg, trainer, state, step = runs.load_run(args.map, args.checkpoint, None, args.set or ())
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        return cli.fail(e)
+    env = cfg.env
+    how = "sampled" if args.sample else "mode"
+    title = f"{env.sim.map} / {env.decomposition} k={trainer.env.n_groups} / update {step}, {how}"
+    n, final = evaluation.save_policy_gif(trainer, state, cfg, out, args.run_seed, jax.random.PRNGKey(args.seed),
+                                          not args.sample, args.every, title)
+    print(f"wrote {out}: {n} frames, outcome {OUTCOME_NAMES[final]} (seed {args.run_seed} of {args.map}, "
+          f"{args.checkpoint} checkpoint at update {step})")
     return 0
 
 

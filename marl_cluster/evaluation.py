@@ -217,28 +217,38 @@ def make_trajectories(trainer, n_episodes: int, deterministic: bool = False):
     return run
 
 
-def record_policy_episode(trainer, variables, key):
-    """One battle from the usual spawn, tick by tick under the policy's mode, for the viewer:
-    battle states [T+1] (the start included) and `TickInfo`s [T], T = decisions x frame_skip. Each
-    decision is the env's own (`ClusterEnv.advance_ticks`), so the film is exactly its dynamics."""
+def record_policy_episode(trainer, variables, key, deterministic: bool = True, params=None):
+    """One battle from the usual spawn, tick by tick under the policy (its deterministic action, or
+    sampled), for the viewer: battle states [T+1] (the start included), `TickInfo`s [T] and the
+    `sim.render.GroupPlan` [T] (groups and their targets), T = decisions x frame_skip. Each decision
+    is the env's own (`ClusterEnv.advance_ticks`), so the film is exactly its dynamics. Under jit,
+    pass `params` (`ClusterEnv.evaluation_params()`, built on the host: it rasterises the terrain)."""
+    from marl_cluster.control.execute import group_targets
+    from marl_cluster.sim.render import GroupPlan
+
     env = trainer.env
-    params = env.evaluation_params()
+    params = env.evaluation_params() if params is None else params
+    fs = env.config.sim.frame_skip
 
     def decision(state, k):
         k_act, k_env = jax.random.split(k)
         obs = env.observe(state.battle, state.groups, params)
         batch = jax.tree_util.tree_map(lambda a: a[None], obs)
-        actions = jax.tree_util.tree_map(lambda a: a[0], trainer.policy(variables, batch, k_act, True))
+        actions = jax.tree_util.tree_map(lambda a: a[0], trainer.policy(variables, batch, k_act, deterministic))
+        moves = actions[0] if isinstance(actions, tuple) else actions  # kmeans_learned: (moves, choice)
+        g = state.groups
+        targets = group_targets(g, moves, env.config.action_scale, params.scenario.params.size)
+        plan = GroupPlan(labels=g.labels, centers=g.centers, targets=targets, alive=g.alive)
         state, _, _, _, ticks = env.advance_ticks(k_env, state, actions, params)
-        return state, ticks
+        return state, (ticks, jax.tree_util.tree_map(lambda a: jnp.repeat(a[None], fs, axis=0), plan))
 
     k_reset, key = jax.random.split(key)
     _, state0 = env.reset(k_reset, params)
-    _, (bs, infos) = jax.lax.scan(decision, state0, jax.random.split(key, env.n_decisions))
+    _, ((bs, infos), plan) = jax.lax.scan(decision, state0, jax.random.split(key, env.n_decisions))
     flat = lambda a: a.reshape((-1,) + a.shape[2:])  # [decisions, ticks, ...] -> [T, ...]
-    bs, infos = jax.tree_util.tree_map(flat, bs), jax.tree_util.tree_map(flat, infos)
+    bs, infos, plan = (jax.tree_util.tree_map(flat, t) for t in (bs, infos, plan))
     states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), state0.battle, bs)
-    return states, infos
+    return states, infos, plan
 
 
 # ---------------------------------------------------------------------- scripted players
@@ -469,13 +479,22 @@ def evaluate_run(trainer, state, cfg, run_dir: str, episodes: int) -> dict:
     return summary
 
 
-def save_policy_gif(trainer, state, cfg, path: str, seed_index: int = 0) -> None:
-    """One battle of a seed's policy (its mode) from the usual spawn, rendered to `path`."""
+def save_policy_gif(trainer, state, cfg, path: str, seed_index: int = 0, key: jax.Array | None = None,
+                    deterministic: bool = True, every: int = 8, title: str | None = None) -> tuple[int, int]:
+    """One battle of a seed's policy (its mode, or sampled) from the usual spawn, drawn with its
+    groups and their orders, rendered to `path`; the battle's key defaults to the run's seed.
+    Returns (frames written, final outcome)."""
     from marl_cluster.sim import render
 
     variables = seed_variables(state, seed_index)
-    states, infos = record_policy_episode(trainer, variables, jax.random.PRNGKey(cfg.seed))
-    render.save_gif(path, trainer.env.scenario, states, infos, every=8, title=f"{cfg.env.sim.map} / trained")
+    key = jax.random.PRNGKey(cfg.seed) if key is None else key
+    # the variables are closed over, not passed: some of them are read as Python numbers when tracing
+    params = trainer.env.evaluation_params()
+    record = jax.jit(lambda k: record_policy_episode(trainer, variables, k, deterministic, params))
+    states, infos, plan = record(key)
+    title = f"{cfg.env.sim.map} / trained" if title is None else title
+    n = render.save_gif(path, trainer.env.scenario, states, infos, every=every, title=title, plan=plan)
+    return n, int(states.outcome[-1])
 
 
 def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest", deterministic: bool = True,

@@ -12,7 +12,7 @@ import shutil
 import numpy as np
 import pytest
 
-from experiments import evaluate, run
+from experiments import evaluate, replay, run
 from marl_cluster import evaluation
 from tests.kill_worker import PHASES
 
@@ -330,6 +330,45 @@ def test_a_saved_run_plays_smaller_armies(full_run, capsys):
                           ([full_run, "--all-seeds", "--set", "env.sim.live_enemies=40"], "takes no --set")):
         with pytest.raises(SystemExit):
             evaluate.main(argv)
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err, err
+
+
+def test_a_saved_run_is_replayed_with_its_groups(full_run, tmp_path, capsys):
+    """experiments.replay RUN: one battle of the trained policy through the env, drawn with its
+    groups; in the recording every living ally's order is its group's target in the plan, and the
+    run-only options are refused for a map (and a bad --run-seed for a run) in one line."""
+    import jax
+
+    from marl_cluster import runs
+    from marl_cluster.sim.render import GROUP_COLORS
+
+    out = tmp_path / "r.gif"
+    assert replay.main([full_run, "--out", str(out), "--every", "96"]) == 0
+    assert f"wrote {out}:" in capsys.readouterr().out and out.stat().st_size > 0
+    from PIL import Image
+
+    with Image.open(out) as gif:
+        rgb = np.asarray(gif.convert("RGB")).reshape(-1, 3).astype(int)
+    orange = np.array([int(GROUP_COLORS[1][i:i + 2], 16) for i in (1, 3, 5)])
+    assert (np.abs(rgb - orange).sum(1) < 40).any()  # group 1's allies are drawn in its colour
+
+    cfg, trainer, state, _ = runs.load_run(full_run)
+    params = trainer.env.evaluation_params()
+    states, _, plan = jax.jit(lambda k: evaluation.record_policy_episode(
+        trainer, evaluation.seed_variables(state), k, True, params))(jax.random.PRNGKey(0))
+    na, fs = trainer.env.scenario.n_allies, cfg.env.sim.frame_skip
+    lab = np.asarray(plan.labels)
+    assert lab.shape == (len(states.tick) - 1, na) and (lab[::fs] == lab[fs - 1::fs]).all()
+    live = lab >= 0
+    t, a = np.nonzero(live)
+    ordered = np.asarray(states.orders.target)[t + 1, a]  # the order held during tick t
+    np.testing.assert_allclose(ordered, np.asarray(plan.targets)[t, lab[t, a]], atol=1e-5)
+    for argv, message in ((["hill", "--sample"], "for a run directory"),
+                          ([full_run, "--run-seed", "3"], "out of range"),
+                          ([full_run, "--policy", "reference"], "played by its own policy")):
+        with pytest.raises(SystemExit):
+            replay.main(argv + ["--out", str(tmp_path / "x.gif")])
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
 
