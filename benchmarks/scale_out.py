@@ -2,6 +2,7 @@
 
     python -m benchmarks.scale_out                      # hill, 128 battles per process, 2 rounds
     python -m benchmarks.scale_out --battles 128 --rounds 3 --json
+    python -m benchmarks.scale_out --paired --rounds 3 --modes one two_processes   # `one` beside each
 
 Each configuration is a real `python -m experiments.run` (fast preset, K-means k = 4), started
 fresh, trained for a few chunks and timed from its own `metrics.csv` (the median of the chunks'
@@ -22,6 +23,11 @@ after round (order reversed every other round), so drift on a shared machine fal
 Each pinned process also runs XLA's CPU code on one thread (`--xla_cpu_multi_thread_eigen=false`).
 Weak-scaling efficiency is `two_processes / one`; the part lost to scale-out itself (collectives,
 synchronisation, the host loop) is `two_processes / two_independent`.
+
+This machine's speed drifts by as much as the effects measured, within minutes. With `--paired`
+every other mode is timed right after (or, every other round, right before) its own run of `one`,
+and its `vs_one` is the median of those adjacent ratios, so a slow phase falls on both sides of
+each ratio instead of on whichever mode ran in it.
 """
 
 from __future__ import annotations
@@ -42,6 +48,24 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MODES = ("one", "two_independent", "two_processes", "two_devices")
 COLUMNS = [("mode", ""), ("processes", "d"), ("battles", "d"), ("decisions_per_s", ",.0f"),
            ("rounds", "d"), ("vs_one", ".2f")]
+
+
+def schedule(modes: list[str], rounds: int, paired: bool) -> list[list[tuple[str, str | None]]]:
+    """Per round, the runs in order as (mode, the mode it is paired with or None). Unpaired: every
+    mode once, the order reversed every other round. Paired: for each mode but `one`, a run of `one`
+    and of the mode side by side, `one` first in even rounds and second in odd ones."""
+    out = []
+    for r in range(rounds):
+        if not paired:
+            order = modes if r % 2 == 0 else modes[::-1]
+            out.append([(m, None) for m in order])
+            continue
+        runs = []
+        for m in (m for m in modes if m != "one"):
+            pair = [("one", m), (m, m)]
+            runs += pair if r % 2 == 0 else pair[::-1]
+        out.append(runs)
+    return out
 
 
 def _free_port() -> int:
@@ -134,24 +158,37 @@ def main(argv: list[str] | None = None) -> int:
                     help="chunks per run; the first (compile) is not timed, and the median of the rest is robust "
                          "to the ends of two runs that started or finish a few seconds apart")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--paired", action="store_true",
+                    help="time `one` beside each other mode and take the median of the adjacent ratios")
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds one configuration may take")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.battles < 1 or args.chunks < 2 or args.rounds < 1 or args.updates_per_chunk < 1:
         ap.error("--battles, --updates-per-chunk and --rounds must be >= 1 and --chunks >= 2")
+    if args.paired and ("one" not in args.modes or len(args.modes) < 2):
+        ap.error(f"--paired times `one` beside each other mode: --modes needs one and another, got {args.modes}")
     if len(os.sched_getaffinity(0)) < 2 and any(m != "one" for m in args.modes):
         ap.error(f"the two-core modes need 2 cores; this process may use {len(os.sched_getaffinity(0))}")
     tmp = tempfile.mkdtemp(prefix="scale_out_")
     rates: dict[str, list[float]] = {m: [] for m in args.modes}
+    ratios: dict[str, list[float]] = {m: [] for m in args.modes if m != "one"}  # --paired: m / its own one
     try:
-        for r in range(args.rounds):
-            order = args.modes if r % 2 == 0 else args.modes[::-1]
-            for m in order:
+        for r, runs in enumerate(schedule(args.modes, args.rounds, args.paired)):
+            pending: dict[str, float] = {}  # --paired: the half of each pair already timed
+            for i, (m, pair) in enumerate(runs):
                 print(f"  round {r + 1}: {m} ...", file=sys.stderr, flush=True)
-                rate = measure(m, tmp, f"r{r}", args.map, args.battles, args.updates_per_chunk, args.chunks,
+                rate = measure(m, tmp, f"r{r}_{i}", args.map, args.battles, args.updates_per_chunk, args.chunks,
                                args.timeout)
                 rates[m].append(rate)
                 print(f"  round {r + 1}: {m}: {rate:,.0f} decisions/s", file=sys.stderr, flush=True)
+                if pair is not None:
+                    side = "one" if m == "one" else "other"
+                    if pending:
+                        one, other = (rate, pending["other"]) if side == "one" else (pending["one"], rate)
+                        ratios[pair].append(other / one)
+                        pending = {}
+                    else:
+                        pending = {side: rate}
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -159,14 +196,25 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
     med = {m: statistics.median(v) for m, v in rates.items()}
     one = med.get("one")
+
+    def vs_one(m: str) -> float:
+        if m == "one":
+            return 1.0
+        if args.paired:
+            return statistics.median(ratios[m])
+        return med[m] / one if one else float("nan")
+
     rows = [{"mode": m, "processes": 1 if m in ("one", "two_devices") else 2,
              "battles": args.battles * (1 if m == "one" else 2), "decisions_per_s": med[m], "rounds": len(v),
-             "vs_one": med[m] / one if one else float("nan"), "all": v, "map": args.map}
+             "vs_one": vs_one(m), "all": v, "map": args.map, "paired": args.paired,
+             **({"pair_ratios": ratios[m]} if args.paired and m != "one" else {})}
             for m, v in rates.items()]
     emit(rows, COLUMNS, args.json)
-    if not args.json and one and "two_processes" in med and "two_independent" in med:
-        print(f"weak scaling, two processes / one: {med['two_processes'] / one:.2f}x; "
-              f"two processes / two independent runs: {med['two_processes'] / med['two_independent']:.2f}")
+    if not args.json and one and "two_processes" in med:
+        how = "median of adjacent pairs" if args.paired else "medians"
+        also = (f"; two processes / two independent runs: {med['two_processes'] / med['two_independent']:.2f}"
+                if "two_independent" in med else "")
+        print(f"weak scaling, two processes / one ({how}): {vs_one('two_processes'):.2f}x{also}")
     return 0
 
 

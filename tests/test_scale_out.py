@@ -40,6 +40,46 @@ def test_bad_settings_are_refused_before_anything_runs(capsys):
     assert "invalid choice" in capsys.readouterr().err
     with pytest.raises(ValueError, match="mode must be one of"):
         scale_out.measure("three", "/nonexistent", "t", "skirmish", 2, 1, 2, 60.0)
+    with pytest.raises(SystemExit):
+        scale_out.main(["--paired", "--modes", "two_processes", "two_devices"])
+    assert "--modes needs one and another" in capsys.readouterr().err
+
+
+def test_the_paired_schedule_puts_one_beside_each_mode():
+    """--paired: per round each other mode right beside its own `one`, `one` first in even rounds
+    and second in odd ones; unpaired, every mode once, the order reversed every other round."""
+    modes = ["one", "two_processes", "two_devices"]
+    assert scale_out.schedule(modes, 2, paired=False) == [
+        [("one", None), ("two_processes", None), ("two_devices", None)],
+        [("two_devices", None), ("two_processes", None), ("one", None)]]
+    assert scale_out.schedule(modes, 2, paired=True) == [
+        [("one", "two_processes"), ("two_processes", "two_processes"), ("one", "two_devices"),
+         ("two_devices", "two_devices")],
+        [("two_processes", "two_processes"), ("one", "two_processes"), ("two_devices", "two_devices"),
+         ("one", "two_devices")]]
+
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the two-core modes are refused on one core")
+def test_paired_ratios_are_taken_within_each_pair(monkeypatch, capsys):
+    """With --paired, vs_one is the median of each run's ratio to the `one` beside it, not the ratio
+    of medians: here `one` slows down 2x from round to round and the mode is always 1.5x its pair."""
+    import json
+
+    calls = []
+
+    def fake(mode, tmp, tag, *a):
+        r = int(tag[1])
+        calls.append((r, mode))
+        return 1000.0 / 2**r * (1.5 if mode == "two_processes" else 1.0)
+
+    monkeypatch.setattr(scale_out, "measure", fake)
+    assert scale_out.main(["--paired", "--rounds", "3", "--modes", "one", "two_processes", "--json"]) == 0
+    rows = {r["mode"]: r for r in map(json.loads, capsys.readouterr().out.strip().splitlines())}
+    assert rows["two_processes"]["pair_ratios"] == [1.5, 1.5, 1.5] and rows["two_processes"]["vs_one"] == 1.5
+    assert rows["one"]["all"] == [1000.0, 500.0, 250.0] and rows["two_processes"]["paired"]
+    assert calls == [(0, "one"), (0, "two_processes"), (1, "two_processes"), (1, "one"), (2, "one"),
+                     (2, "two_processes")]
 
 
 @pytest.mark.bench
