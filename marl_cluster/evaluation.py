@@ -218,23 +218,39 @@ def make_trajectories(trainer, n_episodes: int, deterministic: bool = False):
 
 
 def record_policy_episode(trainer, variables, key, deterministic: bool = True, params=None):
-    """One battle from the usual spawn, tick by tick under the policy (its deterministic action, or
-    sampled), for the viewer: battle states [T+1] (the start included), `TickInfo`s [T] and the
-    `sim.render.GroupPlan` [T] (groups and their targets), T = decisions x frame_skip. Each decision
-    is the env's own (`ClusterEnv.advance_ticks`), so the film is exactly its dynamics. Under jit,
-    pass `params` (`ClusterEnv.evaluation_params()`, built on the host: it rasterises the terrain)."""
+    """One battle from the usual spawn, tick by tick under the trained policy (its deterministic
+    action, or sampled), for the viewer: `record_env_episode` with the trainer's env."""
+    params = trainer.env.evaluation_params() if params is None else params
+
+    def act(state, k):
+        obs = trainer.env.observe(state.battle, state.groups, params)
+        batch = jax.tree_util.tree_map(lambda a: a[None], obs)
+        return jax.tree_util.tree_map(lambda a: a[0], trainer.policy(variables, batch, k, deterministic))
+
+    return record_env_episode(trainer.env, act, key, params)
+
+
+def record_group_policy_episode(env, policy, key, params=None):
+    """`record_env_episode` of a group-level scripted policy (`control.group_scripted`)."""
+    params = env.evaluation_params() if params is None else params
+    return record_env_episode(env, lambda s, k: policy(s.groups, s.battle, env.scenario, env.config.action_scale),
+                              key, params)
+
+
+def record_env_episode(env, act, key, params):
+    """One battle from the usual spawn, tick by tick, for the viewer: `act(EnvState, key) ->
+    actions` each decision; battle states [T+1] (the start included), `TickInfo`s [T] and the
+    `sim.render.GroupPlan` [T] (groups and their targets), T = decisions x frame_skip. Each
+    decision is the env's own (`ClusterEnv.advance_ticks`), so the film is exactly its dynamics.
+    `params` (`ClusterEnv.evaluation_params()`) is built on the host: it rasterises the terrain."""
     from marl_cluster.control.execute import group_targets
     from marl_cluster.sim.render import GroupPlan
 
-    env = trainer.env
-    params = env.evaluation_params() if params is None else params
     fs = env.config.sim.frame_skip
 
     def decision(state, k):
         k_act, k_env = jax.random.split(k)
-        obs = env.observe(state.battle, state.groups, params)
-        batch = jax.tree_util.tree_map(lambda a: a[None], obs)
-        actions = jax.tree_util.tree_map(lambda a: a[0], trainer.policy(variables, batch, k_act, deterministic))
+        actions = act(state, k_act)
         moves = actions[0] if isinstance(actions, tuple) else actions  # kmeans_learned: (moves, choice)
         g = state.groups
         targets = group_targets(g, moves, env.config.action_scale, params.scenario.params.size)

@@ -34,6 +34,24 @@ def test_replay_writes_a_gif_of_the_battle(tmp_path, capsys):
     assert (first != last).any()  # the units moved (and some died)
 
 
+def test_replay_draws_a_group_policy_with_its_groups(tmp_path, capsys):
+    """--policy all_centroid (k = 4, through the env): the allies are drawn in their groups'
+    colours, so group 1's orange is in the first frame, and --k is refused for a unit-level army."""
+    from marl_cluster.sim.render import GROUP_COLORS
+
+    out = tmp_path / "g.gif"
+    assert replay.main(["skirmish", "--policy", "all_centroid", "--out", str(out), "--every", "96"]) == 0
+    assert capsys.readouterr().out.startswith(f"wrote {out}:")
+    with Image.open(out) as gif:
+        rgb = np.asarray(gif.convert("RGB")).reshape(-1, 3).astype(int)
+    orange = np.array([int(GROUP_COLORS[1][i:i + 2], 16) for i in (1, 3, 5)])
+    assert (np.abs(rgb - orange).sum(1) < 40).any()
+    with pytest.raises(SystemExit):
+        replay.main(["hill", "--policy", "blob", "--k", "3", "--out", str(tmp_path / "z.gif")])
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--k is for a group-level policy" in err, err
+
+
 def test_replay_refuses_a_policy_the_map_does_not_have(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         replay.main(["skirmish", "--policy", "reference", "--out", str(tmp_path / "y.gif")])

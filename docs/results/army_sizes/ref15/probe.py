@@ -1,0 +1,13 @@
+"""Probe: flat's group reference at 15 v 15 under other staging times and points (issue 18)."""
+import itertools, json, sys
+from marl_cluster import evaluation
+from marl_cluster.control import group_scripted as gs
+
+m = "flat_x0.57735"
+scale = 0.57735
+for stage_s, stage in itertools.product([float(a) for a in sys.argv[1].split(",")], [tuple(map(float, p.split(":"))) for p in sys.argv[2].split(",")]):
+    gs.FLAT_STAGE_S = stage_s / scale  # the policy multiplies by the map's scale
+    gs.FLAT_STAGE = stage
+    out = evaluation.evaluate_groups(m, 100, 4, "attack_move", 0, policy="groups")
+    print(json.dumps({"stage_s": stage_s, "stage": stage, "win": out["win_rate"], "loss": out["loss_rate"],
+                      "timeout": out["timeout_rate"], "allies_alive": out["mean_allies_alive"]}), flush=True)
