@@ -68,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="every this many chunks, play each seed's policy by the mode over --mode-check-episodes "
                          "fresh battles and record its win rate in mode_checks.csv (default: never)")
     ap.add_argument("--mode-check-episodes", type=int, default=200)
+    ap.add_argument("--profile-chunk", type=int, default=None, metavar="N",
+                    help="trace the N-th chunk of this invocation (1: the one that compiles) with jax.profiler "
+                         "into OUT/profile (a multi-process run's process i into OUT/profile/process_i); "
+                         "TensorBoard's profile plugin or ui.perfetto.dev reads it")
     args = ap.parse_args(argv)
     from marl_cluster import distributed
 
@@ -89,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--mode-check-every must be >= 1 (chunks), got {args.mode_check_every}")
         if args.mode_check_episodes < 1:
             raise ValueError(f"--mode-check-episodes must be >= 1, got {args.mode_check_episodes}")
+        if args.profile_chunk is not None and args.profile_chunk < 1:
+            raise ValueError(f"--profile-chunk must be >= 1 (the chunks of this invocation, from 1), "
+                             f"got {args.profile_chunk}")
         out = args.out or runs.default_out(cfg)
         # a run that never completed a checkpoint starts fresh (runs.prepare_run_dir); every
         # process decides alike, before the primary clears what that run left behind
@@ -112,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
                                eval_episodes=args.eval_episodes, gif=not args.no_gif, max_chunks=args.max_chunks,
                                stop_check_episodes=args.stop_check_episodes, max_episodes=args.max_episodes,
                                mode_check_every=args.mode_check_every,
-                               mode_check_episodes=args.mode_check_episodes, launched_at=launched)
+                               mode_check_episodes=args.mode_check_episodes, profile_chunk=args.profile_chunk,
+                               launched_at=launched)
     return run_loop.train_run(cfg, out, devices, opts)
 
 

@@ -47,6 +47,9 @@ class RunOptions:
     # (`evaluation.reaches_win_rate`). 0 (experiments.run's is 500) judges by the training win rate
     # alone, as does a multi-process run (process 0 evaluates alone).
     stop_check_episodes: int = 0
+    # trace this invocation's N-th chunk (from 1, the one that compiles) with jax.profiler into
+    # OUT/profile (process i of a multi-process run into OUT/profile/process_i); None: no trace
+    profile_chunk: int | None = None
     # time.time() when this invocation started (experiments.run sets it before importing jax), so
     # eval.json can say how long launch to the end of training took, compiles included
     launched_at: float | None = None
@@ -63,6 +66,14 @@ def mesh_devices(per_process: int | None) -> list:
     for d in jax.devices():
         by_process.setdefault(d.process_index, []).append(d)
     return [d for p in sorted(by_process) for d in by_process[p][:n]]
+
+
+def _profile_dir(out: str) -> str:
+    """Where `RunOptions.profile_chunk`'s trace goes: OUT/profile, one folder a process when several."""
+    import jax
+
+    d = os.path.join(out, "profile")
+    return d if jax.process_count() == 1 else os.path.join(d, f"process_{jax.process_index()}")
 
 
 def _replay_window(window, episodes, out: str, start_update: int) -> float:
@@ -184,10 +195,15 @@ def train_run(cfg, out: str, devices: list, opts: RunOptions = RunOptions()) -> 
         # before its evaluation, so it trains nothing more (an uninterrupted run trained no more)
         status, last = "episode budget", done_chunks
     for c in range(done_chunks, last):
+        tracing = opts.profile_chunk == c - done_chunks + 1
+        if tracing:
+            jax.profiler.start_trace(_profile_dir(out), create_perfetto_trace=True)
         tc = time.perf_counter()
         try:
             new_state, m = compiled.chunk(state)
             jax.block_until_ready(new_state)
+            if tracing:
+                jax.profiler.stop_trace()
             m = distributed.host_copy(m)
         except jax.errors.JaxRuntimeError as e:
             if jax.process_count() == 1:

@@ -925,3 +925,23 @@ def test_twenty_kills_at_random_points_resume_to_the_same_run(tmp_path):
     assert len(points) == 20, points
     assert {p for _, p in points} == set(PHASES), points
     _assert_same_run(out, want)
+
+
+def test_a_chunk_is_traced_with_the_profiler(tmp_path, capsys):
+    """--profile-chunk 2: the second chunk's jax.profiler trace lands in OUT/profile, one Perfetto
+    trace holding the update's XLA operations; 0 is refused before anything compiles."""
+    import glob
+    import gzip
+
+    out = tmp_path / "traced"
+    assert run.main(TINY + ["--out", str(out), "--no-gif", "--eval-episodes", "2", "--profile-chunk", "2"]) == 0
+    traces = glob.glob(str(out / "profile" / "**" / "*perfetto_trace.json.gz"), recursive=True)
+    assert len(traces) == 1, traces
+    with gzip.open(traces[0]) as f:
+        trace = json.load(f)
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    assert sum(e.get("ph") == "X" for e in events) > 100  # the chunk's operations, not an empty file
+    with pytest.raises(SystemExit):
+        run.main(TINY + ["--profile-chunk", "0", "--out", str(tmp_path / "bad")])
+    assert "--profile-chunk must be >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

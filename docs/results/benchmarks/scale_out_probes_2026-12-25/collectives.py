@@ -1,10 +1,14 @@
 """Probe: the collectives in the 2-device update's optimised HLO (hill, fast, k = 4, 256 battles),
 the same partitioning a 2-process run compiles: op, shape, and how many times each is in a loop."""
-import os, re, sys, collections
+import collections
+import os
+import re
+import sys
+
 os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
 import jax
+
 from benchmarks.train_throughput import _decomposition  # noqa
-from marl_cluster import parallel
 from marl_cluster.agents.train import compile_trainer, make_train
 from marl_cluster.env import default_train_config
 
