@@ -116,9 +116,7 @@ def evaluate_run_dir(ap, args) -> int:
         cfg = runs.apply_overrides(runs.load_config(args.map), args.set)
         if args.deterministic_action is not None:
             cfg = dataclasses.replace(cfg, deterministic_action=args.deterministic_action)
-        if not 0 <= args.run_seed < cfg.n_seeds:
-            raise ValueError(f"--run-seed {args.run_seed} is out of range: the run has {cfg.n_seeds} seed(s), "
-                             f"so it is in [0, {cfg.n_seeds - 1}]")
+        runs.check_run_seed(cfg, args.run_seed)
     except ValueError as e:
         ap.error(str(e))
     try:

@@ -116,9 +116,7 @@ def replay_run(ap, args, out: str) -> int:
     try:
         # a bad config.json, --set or --run-seed stops here, before any compile
         cfg = runs.apply_overrides(runs.load_config(args.map), args.set)
-        if not 0 <= args.run_seed < cfg.n_seeds:
-            raise ValueError(f"--run-seed {args.run_seed} is out of range: the run has {cfg.n_seeds} seed(s), "
-                             f"so it is in [0, {cfg.n_seeds - 1}]")
+        runs.check_run_seed(cfg, args.run_seed)
     except ValueError as e:
         ap.error(str(e))
 

@@ -523,9 +523,7 @@ def evaluate_saved_run(run_dir: str, episodes: int, which: str = "latest", deter
     from marl_cluster import runs
 
     cfg = runs.apply_overrides(runs.load_config(run_dir), overrides)
-    if not 0 <= seed_index < cfg.n_seeds:
-        raise ValueError(f"--run-seed {seed_index} is out of range: the run has {cfg.n_seeds} seed(s), "
-                         f"so it is in [0, {cfg.n_seeds - 1}]")
+    runs.check_run_seed(cfg, seed_index)
     cfg, trainer, state, step = runs.load_run(run_dir, which, deterministic_action, overrides)
     out = evaluate_policy(trainer, state, cfg, episodes, deterministic, seed_index)
     out.update({"run": run_dir, "checkpoint": which, "update": step, "policy": "trained"})

@@ -153,6 +153,13 @@ def build_config(map_name: str, preset: str = "fast", decomposition: str = "kmea
     return cfg
 
 
+def check_run_seed(cfg, seed_index: int) -> None:
+    """A ValueError unless `seed_index` is one of the run's seeds (`--run-seed`)."""
+    if not 0 <= seed_index < cfg.n_seeds:
+        raise ValueError(f"--run-seed {seed_index} is out of range: the run has {cfg.n_seeds} seed(s), "
+                         f"so it is in [0, {cfg.n_seeds - 1}]")
+
+
 def apply_overrides(cfg, overrides=(), check: bool = True):
     """`cfg` with each 'FIELD=VALUE' of `overrides` applied in order (`config.override`), then
     checked against its map (`env.check_config`) unless `check` is False; a ValueError names the
