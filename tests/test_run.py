@@ -47,7 +47,7 @@ def last_json(capsys):
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("runs") / "full")
-    assert run.main(TINY + ["--out", out]) == 0
+    assert run.main(TINY + ["--out", out, "--profile-chunk", "2"]) == 0
     return out
 
 
@@ -334,34 +334,37 @@ def test_a_saved_run_plays_smaller_armies(full_run, capsys):
         assert len(err.splitlines()) == 1 and message in err, err
 
 
-def test_a_saved_run_is_replayed_with_its_groups(full_run, tmp_path, capsys):
+def test_a_saved_run_is_replayed_with_its_groups(full_run, tmp_path, capsys, monkeypatch):
     """experiments.replay RUN: one battle of the trained policy through the env, drawn with its
     groups; in the recording every living ally's order is its group's target in the plan, and the
     run-only options are refused for a map (and a bad --run-seed for a run) in one line."""
-    import jax
+    from PIL import Image
 
     from marl_cluster import runs
-    from marl_cluster.sim.render import GROUP_COLORS
+    from marl_cluster.sim import render
 
+    seen = {}
+    real = render.save_gif
+
+    def spy(path, scenario, states, infos, **kw):  # what the CLI hands the renderer
+        seen.update(states=states, plan=kw["plan"])
+        return real(path, scenario, states, infos, **kw)
+
+    monkeypatch.setattr(render, "save_gif", spy)
     out = tmp_path / "r.gif"
     assert replay.main([full_run, "--out", str(out), "--every", "96"]) == 0
     assert f"wrote {out}:" in capsys.readouterr().out and out.stat().st_size > 0
-    from PIL import Image
-
     with Image.open(out) as gif:
         rgb = np.asarray(gif.convert("RGB")).reshape(-1, 3).astype(int)
-    orange = np.array([int(GROUP_COLORS[1][i:i + 2], 16) for i in (1, 3, 5)])
+    orange = np.array([int(render.GROUP_COLORS[1][i:i + 2], 16) for i in (1, 3, 5)])
     assert (np.abs(rgb - orange).sum(1) < 40).any()  # group 1's allies are drawn in its colour
 
-    cfg, trainer, state, _ = runs.load_run(full_run)
-    params = trainer.env.evaluation_params()
-    states, _, plan = jax.jit(lambda k: evaluation.record_policy_episode(
-        trainer, evaluation.seed_variables(state), k, True, params))(jax.random.PRNGKey(0))
-    na, fs = trainer.env.scenario.n_allies, cfg.env.sim.frame_skip
+    cfg = runs.load_config(full_run)
+    states, plan = seen["states"], seen["plan"]
+    na, fs = len(np.asarray(plan.labels)[0]), cfg.env.sim.frame_skip
     lab = np.asarray(plan.labels)
     assert lab.shape == (len(states.tick) - 1, na) and (lab[::fs] == lab[fs - 1::fs]).all()
-    live = lab >= 0
-    t, a = np.nonzero(live)
+    t, a = np.nonzero(lab >= 0)
     ordered = np.asarray(states.orders.target)[t + 1, a]  # the order held during tick t
     np.testing.assert_allclose(ordered, np.asarray(plan.targets)[t, lab[t, a]], atol=1e-5)
     for argv, message in ((["hill", "--sample"], "for a run directory"),
@@ -927,15 +930,13 @@ def test_twenty_kills_at_random_points_resume_to_the_same_run(tmp_path):
     _assert_same_run(out, want)
 
 
-def test_a_chunk_is_traced_with_the_profiler(tmp_path, capsys):
-    """--profile-chunk 2: the second chunk's jax.profiler trace lands in OUT/profile, one Perfetto
-    trace holding the update's XLA operations; 0 is refused before anything compiles."""
+def test_a_chunk_is_traced_with_the_profiler(full_run, tmp_path, capsys):
+    """--profile-chunk 2 (the full run's): the second chunk's jax.profiler trace lands in OUT/profile,
+    one Perfetto trace holding the update's XLA operations; 0 is refused before anything compiles."""
     import glob
     import gzip
 
-    out = tmp_path / "traced"
-    assert run.main(TINY + ["--out", str(out), "--no-gif", "--eval-episodes", "2", "--profile-chunk", "2"]) == 0
-    traces = glob.glob(str(out / "profile" / "**" / "*perfetto_trace.json.gz"), recursive=True)
+    traces = glob.glob(os.path.join(full_run, "profile", "**", "*perfetto_trace.json.gz"), recursive=True)
     assert len(traces) == 1, traces
     with gzip.open(traces[0]) as f:
         trace = json.load(f)
