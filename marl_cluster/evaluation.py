@@ -504,10 +504,9 @@ def save_policy_gif(trainer, state, cfg, path: str, seed_index: int = 0, key: ja
 
     variables = seed_variables(state, seed_index)
     key = jax.random.PRNGKey(cfg.seed) if key is None else key
-    # the variables are closed over, not passed: some of them are read as Python numbers when tracing
-    params = trainer.env.evaluation_params()
-    record = jax.jit(lambda k: record_policy_episode(trainer, variables, k, deterministic, params))
-    states, infos, plan = record(key)
+    params = trainer.env.evaluation_params()  # on the host: it rasterises the terrain
+    record = jax.jit(lambda v, k: record_policy_episode(trainer, v, k, deterministic, params))
+    states, infos, plan = record(variables, key)
     title = f"{cfg.env.sim.map} / trained" if title is None else title
     n = render.save_gif(path, trainer.env.scenario, states, infos, every=every, title=title, plan=plan)
     return n, int(states.outcome[-1])
