@@ -1,6 +1,7 @@
 """Probe: a jax.profiler trace of chunk 3 of each process of a 2-process run (hill, fast, k = 4,
 128 battles a process, pinned, one XLA thread), and the time each spends in its all-reduces.
-With SWAP=1 process i is pinned to core 1 - i. `python trace_two.py [two_processes | one]`."""
+With SWAP=1 process i is pinned to core 1 - i. `python trace_two.py [two_processes | two_independent | one]`
+(two_independent: two unrelated runs pinned to cores 0 and 1, traced alike, for the comparison)."""
 import collections
 import glob
 import gzip
@@ -26,6 +27,12 @@ if mode == "two_processes":
                        core=(1 - i if swap else i), log_path=f"{out}_{i}.log") for i in range(2)]
     so._wait(procs, [out, out], 900)
     dirs = [os.path.join(out, "profile", f"process_{i}") for i in range(2)]
+elif mode == "two_independent":  # two unrelated runs at once, pinned to cores 0 and 1
+    outs = [os.path.join(tmp, f"ind{i}") for i in range(2)]
+    procs = [so._start(o, [*base, "--battles", "128", "--devices", "1"], core=i) for i, o in enumerate(outs)]
+    so._wait(procs, outs, 900)
+    out = outs[0]
+    dirs = [os.path.join(o, "profile") for o in outs]
 else:
     out = os.path.join(tmp, "one")
     procs = [so._start(out, [*base, "--battles", "128", "--devices", "1"], core=0)]
@@ -48,5 +55,6 @@ for d in dirs:
     ar = {k: v for k, v in tot.items() if any(w in k.lower() for w in ("all-reduce", "allreduce", "psum"))}
     print("  all-reduce-like:", {k[:60]: (round(v / 1e6, 3), n[k]) for k, v in ar.items()})
 keep = f"/work/runs/i15/trace_{mode}" + ("_swapped" if os.environ.get("SWAP") else "")
-shutil.copytree(os.path.dirname(dirs[0]) if mode == "two_processes" else dirs[0], keep, dirs_exist_ok=True)
+for i, d in enumerate(dirs):
+    shutil.copytree(d, os.path.join(keep, f"process_{i}"), dirs_exist_ok=True)
 shutil.rmtree(tmp, ignore_errors=True)
