@@ -174,21 +174,19 @@ def main(argv: list[str] | None = None) -> int:
     ratios: dict[str, list[float]] = {m: [] for m in args.modes if m != "one"}  # --paired: m / its own one
     try:
         for r, runs in enumerate(schedule(args.modes, args.rounds, args.paired)):
-            pending: dict[str, float] = {}  # --paired: the half of each pair already timed
+            half: list[tuple[str, float]] = []  # --paired: the pair's runs timed so far
             for i, (m, pair) in enumerate(runs):
                 print(f"  round {r + 1}: {m} ...", file=sys.stderr, flush=True)
                 rate = measure(m, tmp, f"r{r}_{i}", args.map, args.battles, args.updates_per_chunk, args.chunks,
                                args.timeout)
                 rates[m].append(rate)
                 print(f"  round {r + 1}: {m}: {rate:,.0f} decisions/s", file=sys.stderr, flush=True)
-                if pair is not None:
-                    side = "one" if m == "one" else "other"
-                    if pending:
-                        one, other = (rate, pending["other"]) if side == "one" else (pending["one"], rate)
-                        ratios[pair].append(other / one)
-                        pending = {}
-                    else:
-                        pending = {side: rate}
+                if pair is not None:  # a pair is two consecutive runs: `one` and `pair`, in either order
+                    half.append((m, rate))
+                    if len(half) == 2:
+                        both = dict(half)
+                        ratios[pair].append(both[pair] / both["one"])
+                        half = []
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -217,10 +217,9 @@ def make_trajectories(trainer, n_episodes: int, deterministic: bool = False):
     return run
 
 
-def record_policy_episode(trainer, variables, key, deterministic: bool = True, params=None):
+def record_policy_episode(trainer, variables, key, params, deterministic: bool = True):
     """One battle from the usual spawn, tick by tick under the trained policy (its deterministic
     action, or sampled), for the viewer: `record_env_episode` with the trainer's env."""
-    params = trainer.env.evaluation_params() if params is None else params
 
     def act(state, k):
         obs = trainer.env.observe(state.battle, state.groups, params)
@@ -230,9 +229,8 @@ def record_policy_episode(trainer, variables, key, deterministic: bool = True, p
     return record_env_episode(trainer.env, act, key, params)
 
 
-def record_group_policy_episode(env, policy, key, params=None):
+def record_group_policy_episode(env, policy, key, params):
     """`record_env_episode` of a group-level scripted policy (`control.group_scripted`)."""
-    params = env.evaluation_params() if params is None else params
     return record_env_episode(env, lambda s, k: policy(s.groups, s.battle, env.scenario, env.config.action_scale),
                               key, params)
 
@@ -505,7 +503,7 @@ def save_policy_gif(trainer, state, cfg, path: str, seed_index: int = 0, key: ja
     variables = seed_variables(state, seed_index)
     key = jax.random.PRNGKey(cfg.seed) if key is None else key
     params = trainer.env.evaluation_params()  # on the host: it rasterises the terrain
-    record = jax.jit(lambda v, k: record_policy_episode(trainer, v, k, deterministic, params))
+    record = jax.jit(lambda v, k: record_policy_episode(trainer, v, k, params, deterministic))
     states, infos, plan = record(variables, key)
     title = f"{cfg.env.sim.map} / trained" if title is None else title
     n = render.save_gif(path, trainer.env.scenario, states, infos, every=every, title=title, plan=plan)
