@@ -4,6 +4,7 @@
     python -m experiments.evaluate hill --policy groups --k 3 --stance attack_move   # through the env
     python -m experiments.evaluate flat --policy all_centroid --episodes 1000 --json
     python -m experiments.evaluate flat_x2 --policy groups --k 4   # flat scaled by 2: 180 v 180
+    python -m experiments.evaluate flat --policy reference --set env.sim.n_allies=15 --set env.sim.n_enemies=15
     python -m experiments.evaluate runs/RUN --deterministic-action mean   # a discrete-head run
 
 `--policy groups` plays the map's hand-written group-level policy (`control.group_scripted`)
@@ -20,7 +21,7 @@ import os
 import sys
 
 from marl_cluster import cli, evaluation, runs
-from marl_cluster.config import DECOMPOSITIONS, STANCE_NAMES, EnvConfig
+from marl_cluster.config import DECOMPOSITIONS, STANCE_NAMES, EnvConfig, SimConfig, override
 from marl_cluster.sim.maps import MAPS, split_scaled_name
 from marl_cluster.sim.scripted import POLICIES, REFERENCE
 
@@ -62,23 +63,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE",
                     help="for a run directory: play it under a changed config, e.g. env.sim.live_enemies=40 "
-                         "(fewer enemies alive at the start) or env.sim.live_allies=40")
+                         "(fewer enemies alive at the start) or env.sim.live_allies=40; for a map: a battle "
+                         "field (env.sim.FIELD), e.g. env.sim.n_allies=15 env.sim.n_enemies=15")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     if os.path.isdir(args.map):
         return evaluate_run_dir(ap, args)
-    if args.set:
-        ap.error("--set is for a run directory (it changes the config the run is played under)")
     if split_scaled_name(args.map) is None:
         ap.error(f"map {args.map!r} is unknown and not a run directory; known maps: {', '.join(sorted(MAPS))} "
                  "(or MAP_xS, the map scaled by S, e.g. flat_x2)")
+    try:
+        sim = map_sim(args.map, args.set or ())
+    except ValueError as e:
+        ap.error(str(e))
     if args.policy not in ALL_POLICIES:
         ap.error(f"--policy {args.policy!r} is unknown; allowed: {', '.join(ALL_POLICIES)}")
     if args.policy in evaluation.GROUP_POLICY_NAMES:
         try:
             out = evaluation.evaluate_groups(args.map, args.episodes, args.k, args.stance, args.seed,
-                                             policy=args.policy, decomposition=args.decomposition)
+                                             policy=args.policy, decomposition=args.decomposition, sim=sim)
         except ValueError as e:
             ap.error(str(e))
         print(json.dumps(out) if args.json else
@@ -89,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.frame_skip < 1:
         ap.error(f"--frame-skip must be >= 1, got {args.frame_skip}")
     try:
-        out = evaluation.evaluate_scripted(args.map, args.policy, args.episodes, args.seed, args.frame_skip)
+        out = evaluation.evaluate_scripted(args.map, args.policy, args.episodes, args.seed, args.frame_skip, sim=sim)
     except ValueError as e:
         ap.error(str(e))
     if args.json:
@@ -102,6 +106,29 @@ def main(argv: list[str] | None = None) -> int:
             f"allies alive {out['mean_allies_alive']:.1f}  ({out['wall_s']:.1f}s)"
         )
     return 0
+
+
+def map_sim(map_name: str, overrides) -> SimConfig:
+    """The `SimConfig` a map is evaluated under: its defaults with each 'env.sim.FIELD=VALUE' of
+    `overrides` applied (`config.override`); a ValueError naming what is allowed for any other field,
+    for the two the evaluation sets itself (the map is the positional argument, the battle count is
+    the evaluation's batch) and for a value the field refuses. Whether the map can place the armies
+    is checked by the evaluators, before anything compiles."""
+    sim = SimConfig(map=map_name)
+    for item in overrides:
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq:
+            raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
+        if not key.startswith("env.sim."):
+            raise ValueError(f"--set {key}: for a map, --set takes a battle field, env.sim.FIELD (e.g. "
+                             "env.sim.n_allies=15); the other fields are for a run directory")
+        field = key[len("env.sim."):]
+        if field in ("map", "n_battles"):
+            raise ValueError(f"--set {key}: set by the evaluation itself (the map is the positional argument, "
+                             "the battles are --episodes)")
+        sim = override(sim, field, value.strip(), "env.sim.")
+    return sim
 
 
 def evaluate_run_dir(ap, args) -> int:
@@ -128,10 +155,13 @@ def evaluate_run_dir(ap, args) -> int:
                                              args.run_seed, args.deterministic_action, args.set or ())]
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         return cli.fail(e)
-    if args.with_scripted:  # the scripted armies the map has: blob, and its reference where it has one
-        m = cfg.env.sim.map
-        res += [evaluation.evaluate_scripted(m, p, args.episodes, args.seed)
-                for p in ("blob", "reference") if p != "reference" or m in REFERENCE]
+    if args.with_scripted:
+        # the scripted armies the map has, in the run's own battle (its army sizes, scale, --set):
+        # blob, and the map's reference where it has one (an unscaled one: its waypoints are fixed)
+        sim = cfg.env.sim
+        has_ref = sim.map in REFERENCE and sim.map_scale == 1
+        res += [evaluation.evaluate_scripted(sim.map, p, args.episodes, args.seed, sim=sim)
+                for p in ("blob", "reference") if p != "reference" or has_ref]
     for r in res:
         print(json.dumps(r))
     return 0

@@ -17,6 +17,7 @@ own step (`ClusterEnv.advance_ticks`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -267,18 +268,19 @@ def record_env_episode(env, act, key, params):
 
 # ---------------------------------------------------------------------- scripted players
 def evaluate_scripted(map_name: str, policy: str, episodes: int, seed: int = 0, frame_skip: int = 8,
-                      chunk: int = 1000) -> dict:
+                      chunk: int = 1000, sim=None) -> dict:
     """`episodes` seeded battles of the scripted army `policy` ('blob' | 'reference' | 'hold') on
-    `map_name`, the battles sharded over the local devices; the summary dict. A ValueError naming
-    what is allowed, before anything compiles, for a map or policy that does not exist."""
+    `map_name`, the battles sharded over the local devices; the summary dict. `sim`: a `SimConfig`
+    of that map to play instead of its defaults (other army sizes, `map_scale`, targeting). A
+    ValueError naming what is allowed, before anything compiles, for a map or policy that does not
+    exist or a `sim` the map cannot place."""
     from marl_cluster import parallel
-    from marl_cluster.sim import maps, rollout, scripted
+    from marl_cluster.sim import rollout, scripted
 
-    maps.get_map(map_name)  # a ValueError listing the maps (MAP_xS, a scaled map, is one)
+    scenario = _scenario(map_name, sim)
     controller = scripted.get_controller(policy, map_name)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    scenario = maps.make_scenario(map_name)
     devices = parallel.resolve_devices(None)
     # whole batches of battles, a multiple of the device count; the last one is cut to size
     batch = -(-min(chunk, episodes) // len(devices)) * len(devices)
@@ -292,21 +294,35 @@ def evaluate_scripted(map_name: str, policy: str, episodes: int, seed: int = 0, 
 
     t0 = time.perf_counter()
     r = play_in_batches(finals, episodes, batch, jax.random.PRNGKey(seed))
-    out = {"map": map_name, "policy": policy, "seed": seed, **summarize(r["outcome"], r["allies_alive"]),
-           "mean_enemies_alive": float(r["enemies_alive"].mean())}
+    out = {"map": map_name, "policy": policy, "seed": seed, "n_allies": na, "n_enemies": scenario.n_enemies,
+           **summarize(r["outcome"], r["allies_alive"]), "mean_enemies_alive": float(r["enemies_alive"].mean())}
     out["wall_s"] = time.perf_counter() - t0
     return out
 
 
-def group_policy_env(map_name: str, k: int, stance: str, decomposition: str = "kmeans"):
+def _scenario(map_name: str, sim=None):
+    """The `Scenario` of `map_name` under `sim` (a `SimConfig`; None: the map's defaults), validated
+    before anything compiles; a `sim` of another map is refused."""
+    from marl_cluster.config import SimConfig
+    from marl_cluster.sim import maps
+
+    maps.get_map(map_name)  # a ValueError listing the maps (MAP_xS, a scaled map, is one)
+    sim = SimConfig(map=map_name) if sim is None else sim
+    if sim.map != map_name:
+        raise ValueError(f"sim.map is {sim.map!r}, but the map evaluated is {map_name!r}")
+    return maps.scenario_for(sim)
+
+
+def group_policy_env(map_name: str, k: int, stance: str, decomposition: str = "kmeans", sim=None):
     """The `ClusterEnv` a group-level scripted policy plays through: `k` groups by `decomposition`
     (K-means by default) whose members follow with `stance`, one battle per env (the evaluation
-    vmaps them)."""
+    vmaps them); `sim` a `SimConfig` of the map other than its defaults (see `evaluate_scripted`)."""
     from marl_cluster.config import EnvConfig, SimConfig
     from marl_cluster.env import ClusterEnv
 
+    sim = SimConfig(map=map_name) if sim is None else sim
     # the smallest images: a scripted policy does not look at the observation
-    return ClusterEnv(EnvConfig(sim=SimConfig(map=map_name, n_battles=1), decomposition=decomposition, k=k,
+    return ClusterEnv(EnvConfig(sim=dataclasses.replace(sim, n_battles=1), decomposition=decomposition, k=k,
                                 stance=stance, resolution=8))
 
 
@@ -341,28 +357,31 @@ def resolve_group_policy(map_name: str, policy: str, k: int | None):
 
 
 def evaluate_groups(map_name: str, episodes: int, k: int | None, stance: str, seed: int = 0, chunk: int = 500,
-                    policy: str = "groups", decomposition: str | None = None) -> dict:
+                    policy: str = "groups", decomposition: str | None = None, sim=None) -> dict:
     """Play a group-level scripted policy (`resolve_group_policy`: the map's own, 'groups', or a
     trivial one) through `ClusterEnv` (groups by `decomposition`, default the map's own for
     'groups' (`group_scripted.GROUP_DECOMPOSITIONS`, K-means unless it says otherwise) and K-means
-    for a trivial one; members following with `stance`); the summary dict. A ValueError for an
-    unknown policy, a map without its own, or a bad k, stance or decomposition."""
+    for a trivial one; members following with `stance`); the summary dict. `sim`: a `SimConfig`
+    of the map other than its defaults (see `evaluate_scripted`). A ValueError for an unknown
+    policy, a map without its own, a bad k, stance or decomposition, or a `sim` the map cannot
+    place."""
     from marl_cluster.control.group_scripted import GROUP_DECOMPOSITIONS
-    from marl_cluster.sim.maps import get_map, split_scaled_name
+    from marl_cluster.sim.maps import split_scaled_name
 
-    get_map(map_name)  # a ValueError listing the maps
+    scenario = _scenario(map_name, sim)  # a ValueError listing the maps, or naming a bad field
     base = split_scaled_name(map_name)[0]  # flat_x2 -> flat
     k, fn = resolve_group_policy(map_name, policy, k)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if decomposition is None:
         decomposition = GROUP_DECOMPOSITIONS.get(base, "kmeans") if policy == "groups" else "kmeans"
-    env = group_policy_env(map_name, k, stance, decomposition)
+    env = group_policy_env(map_name, k, stance, decomposition, sim)
     n = min(chunk, episodes)
     play = make_env_play(env, group_actor(env, fn), n, devices=eval_devices(n))
     t0 = time.perf_counter()
     r = play_in_batches(lambda key: play(None, key), episodes, n, jax.random.PRNGKey(seed))
     out = {"map": map_name, "policy": policy, "k": k, "decomposition": decomposition, "stance": stance, "seed": seed,
+           "n_allies": scenario.n_allies, "n_enemies": scenario.n_enemies,
            **summarize(r["outcome"], r["allies_alive"], r["return"])}
     out["wall_s"] = time.perf_counter() - t0
     return out

@@ -109,3 +109,37 @@ def test_only_flat_group_policy_plays_its_scaled_maps():
         evaluation.resolve_group_policy("hill_x2", "groups", 3)
     with pytest.raises(ValueError, match="unknown"):
         evaluation.evaluate_groups("flat_xtwo", 10, 4, "attack_move")
+
+
+def test_a_map_is_evaluated_at_other_army_sizes(capsys):
+    """`experiments.evaluate MAP --set env.sim.n_allies=N ...` plays the map's scripted armies at
+    those sizes: the same battles as a map registered with those counts, through the unit level
+    and through the env (issue 18's 15 v 15 on flat's own geometry); a `sim` of another map is
+    refused."""
+    import dataclasses
+    import json
+
+    from experiments import evaluate
+    from marl_cluster import evaluation
+    from marl_cluster.sim import scripted
+
+    assert evaluate.main(["flat", "--policy", "reference", "--episodes", "8", "--json",
+                          "--set", "env.sim.n_allies=15", "--set", "env.sim.n_enemies=15"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (out["n_allies"], out["n_enemies"], out["episodes"]) == (15, 15, 8)
+    assert 0 <= out["mean_allies_alive"] <= 15
+    try:  # the same battles, from a map whose own counts are 15
+        maps.MAPS["flat15"] = dataclasses.replace(maps.FLAT, name="flat15", n_allies=15, n_enemies=15)
+        scripted.REFERENCE["flat15"] = scripted.flat_reference
+        same = evaluation.evaluate_scripted("flat15", "reference", 8)
+    finally:
+        maps.MAPS.pop("flat15")
+        scripted.REFERENCE.pop("flat15")
+    keys = ("win_rate", "loss_rate", "mean_allies_alive", "mean_enemies_alive")
+    assert [out[k] for k in keys] == [same[k] for k in keys]
+
+    sim = SimConfig(map="flat", n_allies=15, n_enemies=15)
+    groups = evaluation.evaluate_groups("flat", 4, 4, "attack_move", sim=sim)
+    assert (groups["n_allies"], groups["n_enemies"]) == (15, 15) and groups["mean_allies_alive"] <= 15
+    with pytest.raises(ValueError, match="sim.map is 'flat', but the map evaluated is 'hill'"):
+        evaluation.evaluate_scripted("hill", "blob", 4, sim=sim)

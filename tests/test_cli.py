@@ -52,6 +52,13 @@ def test_the_evaluation_names_a_missing_reference_before_compiling():
     (["flat", "--policy", "stay", "--k", "4"], "--policy stay plays with k = 1; got k = 4"),
     (["hill", "--policy", "groups", "--k", "99"], "k must be an integer in [1, 45], got 99"),
     (["hill", "--policy", "groups", "--stance", "hold"], "stance must be one of"),
+    (["flat", "--set", "lr=0.1"], "--set lr: for a map, --set takes a battle field, env.sim.FIELD"),
+    (["flat", "--set", "env.sim.n_battles=3"], "--set env.sim.n_battles: set by the evaluation itself"),
+    (["flat", "--set", "env.sim.n_allies"], "--set expects FIELD=VALUE, got 'env.sim.n_allies'"),
+    (["flat", "--set", "env.sim.n_allies=0"], "SimConfig.n_allies must be an integer >= 1, got 0"),
+    (["hill", "--set", "env.sim.n_enemies=400"], "map 'hill' cannot place 400 units for enemy squad 0"),
+    (["flat", "--policy", "groups", "--k", "20", "--set", "env.sim.n_allies=15"],
+     "EnvConfig.k must be an integer in [1, 15], got 20"),
 ])
 def test_evaluate_bad_arguments(capsys, args, message):
     assert message in one_line_error(capsys, evaluate.main, *args)
