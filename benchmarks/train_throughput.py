@@ -4,6 +4,7 @@
     python -m benchmarks.train_throughput --presets fast --ks 4 --devices 1 2 --json
     python -m benchmarks.train_throughput --presets fast --ks 4 --buffers images units
     python -m benchmarks.train_throughput --presets fast --ks 45 --buffers images units --interleave
+    python -m benchmarks.train_throughput --presets fast --ks 4 --variants - n_epochs=2 n_minibatches=2 --interleave
 
 A decision is one battle advancing one decision step (frame_skip ticks). One update is a rollout
 of n_steps decisions in every battle (cluster -> observe -> network -> execute -> ticks) and the
@@ -18,6 +19,11 @@ over battles x n_steps, from its shapes).
 turn, round after round (the order reversed every other round), so load from other work on a
 shared machine falls on all of them alike; it prints each one's median and its ratio to the
 first. Peak RSS is then the process's, not a configuration's.
+
+`--variants` compares changes of the training config itself, each a comma-separated list of
+FIELD=VALUE (as `experiments.run --set` takes them, e.g. `n_epochs=2,n_minibatches=2`), `-` the
+config unchanged: what a change that alters what is learned would buy in speed, before its
+ablation decides whether it is worth it.
 """
 
 from __future__ import annotations
@@ -31,25 +37,38 @@ from marl_cluster import parallel
 
 COLUMNS = [
     ("map", ""), ("preset", ""), ("decomposition", ""), ("groups", "d"), ("battles", "d"), ("devices", "d"),
-    ("buffer", ""), ("decisions_per_s", ",.0f"), ("update_s", ".2f"), ("compile_s", ".1f"),
+    ("buffer", ""), ("variant", ""), ("decisions_per_s", ",.0f"), ("update_s", ".2f"), ("compile_s", ".1f"),
     ("peak_rss_mb", ".0f"),
 ]
 
 
-def build(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str):
-    """(config, groups per battle, compiled update, initial state, compile seconds) of one
-    configuration."""
-    import dataclasses
-    import time
+def variant_overrides(variant: str) -> list[str]:
+    """The FIELD=VALUE items of one `--variants` entry ('-': none)."""
+    return [] if variant == "-" else [v.strip() for v in variant.split(",") if v.strip()]
 
-    from marl_cluster import parallel
-    from marl_cluster.agents.train import compile_trainer, make_train
+
+def config(map_name: str, preset: str, k: int, battles: int, buffer: str, variant: str = "-"):
+    """The training config of one configuration; a ValueError naming a bad field of `variant`."""
+    import dataclasses
+
+    from marl_cluster import runs
     from marl_cluster.env import default_train_config
 
     decomposition = _decomposition(k)
     cfg = default_train_config(map_name, preset, n_battles=battles, decomposition=decomposition,
                                k=4 if decomposition == "independent" else k)
-    cfg = dataclasses.replace(cfg, buffer=buffer)
+    return runs.apply_overrides(dataclasses.replace(cfg, buffer=buffer), variant_overrides(variant))
+
+
+def build(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str, variant: str = "-"):
+    """(config, groups per battle, compiled update, initial state, compile seconds) of one
+    configuration."""
+    import time
+
+    from marl_cluster import parallel
+    from marl_cluster.agents.train import compile_trainer, make_train
+
+    cfg = config(map_name, preset, k, battles, buffer, variant)
     trainer = make_train(cfg)
     compiled = compile_trainer(trainer, parallel.resolve_devices(devices))
     state = compiled.init()
@@ -75,14 +94,15 @@ def buffer_bytes_per_decision(trainer, cfg) -> float:
     return total / (cfg.env.sim.n_battles * cfg.n_steps)
 
 
-def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str, repeats: int) -> dict:
+def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buffer: str, repeats: int,
+            variant: str = "-") -> dict:
     """Time `repeats` PPO updates of one configuration (in a fresh process)."""
     from marl_cluster import parallel
 
     parallel.use_host_devices(max(devices, parallel.usable_cores()))
     from benchmarks.common import peak_rss_mb, time_compiled
 
-    cfg, groups, update, state, compile_s, trainer = build(map_name, preset, k, battles, devices, buffer)
+    cfg, groups, update, state, compile_s, trainer = build(map_name, preset, k, battles, devices, buffer, variant)
     decomposition = _decomposition(k)
     devs = parallel.resolve_devices(devices)
     box = [state]
@@ -94,8 +114,8 @@ def measure(map_name: str, preset: str, k: int, battles: int, devices: int, buff
     median, times = time_compiled(run, repeats)
     return {
         "map": map_name, "preset": preset, "decomposition": decomposition, "groups": groups,
-        "battles": battles, "devices": len(devs), "buffer": buffer, "n_steps": cfg.n_steps,
-        "n_epochs": cfg.n_epochs, "decisions_per_update": cfg.steps_per_update,
+        "battles": battles, "devices": len(devs), "buffer": buffer, "variant": variant, "n_steps": cfg.n_steps,
+        "n_epochs": cfg.n_epochs, "n_minibatches": cfg.n_minibatches, "decisions_per_update": cfg.steps_per_update,
         "decisions_per_s": cfg.steps_per_update / median, "update_s": median, "update_times_s": times,
         "compile_s": compile_s, "peak_rss_mb": peak_rss_mb(),
         "buffer_bytes_per_decision": buffer_bytes_per_decision(trainer, cfg),
@@ -112,14 +132,14 @@ def interleave(map_name: str, grid: list[tuple], repeats: int) -> list[dict]:
     import jax
 
     runs = []
-    for p, k, b, d, buf in grid:
-        print(f"  compiling {map_name},{p},{k},{b},{d},{buf} ...", file=sys.stderr, flush=True)
-        cfg, groups, update, state, compile_s, _ = build(map_name, p, k, b, d, buf)
+    for p, k, b, d, buf, var in grid:
+        print(f"  compiling {map_name},{p},{k},{b},{d},{buf},{var} ...", file=sys.stderr, flush=True)
+        cfg, groups, update, state, compile_s, _ = build(map_name, p, k, b, d, buf, var)
         state, _ = update(state)  # warm-up
         jax.block_until_ready(state)
         runs.append({"cfg": cfg, "update": update, "state": state, "times": [],
                      "row": {"map": map_name, "preset": p, "groups": groups, "battles": b,
-                             "devices": d, "buffer": buf, "compile_s": compile_s}})
+                             "devices": d, "buffer": buf, "variant": var, "compile_s": compile_s}})
     for r in range(repeats):
         for run in runs if r % 2 == 0 else runs[::-1]:
             t0 = time.perf_counter()
@@ -146,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--devices", nargs="+", type=int, default=[parallel.usable_cores()],
                     help="device counts to compare (default: one per core)")
     ap.add_argument("--buffers", nargs="+", default=["images"], help="images | units")
+    ap.add_argument("--variants", nargs="+", default=["-"], metavar="FIELD=V[,FIELD=V]",
+                    help="training-config changes to compare ('-': none), e.g. - n_epochs=2 n_minibatches=2")
     ap.add_argument("--repeats", type=int, default=3, help="timed updates per configuration")
     ap.add_argument("--json", action="store_true", help="one JSON object per configuration")
     ap.add_argument("--interleave", action="store_true",
@@ -153,8 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one configuration, print JSON
     args = ap.parse_args(argv)
     if args.one:
-        m, p, k, b, d, buf = args.one.split(",")
-        print(json.dumps(measure(m, p, int(k), int(b), int(d), buf, args.repeats)))
+        m, p, k, b, d, buf, var = args.one.split(",", 6)  # a variant holds commas of its own
+        print(json.dumps(measure(m, p, int(k), int(b), int(d), buf, args.repeats, var)))
         return 0
     if args.interleave:
         # every configuration runs in this process: its devices must be asked for before anything
@@ -182,22 +204,28 @@ def main(argv: list[str] | None = None) -> int:
         for d in args.devices:
             if b % d:
                 ap.error(f"--battles {b} is not divisible by --devices {d}")
-    grid = [(p, k, b, d, buf) for p in args.presets for k in args.ks for b in args.battles
-            for buf in args.buffers for d in args.devices]
+    grid = [(p, k, b, d, buf, var) for p in args.presets for k in args.ks for b in args.battles
+            for buf in args.buffers for var in args.variants for d in args.devices]
+    for p, k, b, _, buf, var in grid:  # a bad field or value of a variant, before anything compiles
+        try:
+            config(args.map, p, k, b, buf, var)
+        except ValueError as e:
+            ap.error(f"--variants {var!r}: {e}")
     if args.interleave:
         rows = interleave(args.map, grid, args.repeats)
         cols = [c for c in COLUMNS if c[0] != "peak_rss_mb"] + [("vs_first", ".3f")]
         emit(rows, cols, args.json)
         return 0
-    configs = [f"{args.map},{p},{k},{b},{d},{buf}" for p, k, b, d, buf in grid]
+    configs = [f"{args.map},{p},{k},{b},{d},{buf},{var}" for p, k, b, d, buf, var in grid]
     rows = run_grid("benchmarks.train_throughput", configs, ["--repeats", str(args.repeats)], COLUMNS, args.json,
                     "decisions_per_s")
     if rows is None:
         return 1
     if not args.json:
-        base = {(r["preset"], r["groups"], r["battles"], r["buffer"]): r for r in rows if r["devices"] == 1}
+        base = {(r["preset"], r["groups"], r["battles"], r["buffer"], r["variant"]): r
+                for r in rows if r["devices"] == 1}
         for r in rows:
-            b = base.get((r["preset"], r["groups"], r["battles"], r["buffer"]))
+            b = base.get((r["preset"], r["groups"], r["battles"], r["buffer"], r["variant"]))
             if b is not None and r["devices"] > 1:
                 print(f"{r['preset']} groups={r['groups']}: {r['devices']} devices / 1 device = "
                       f"{r['decisions_per_s'] / b['decisions_per_s']:.2f}x")
