@@ -278,7 +278,8 @@ def evaluate_scripted(map_name: str, policy: str, episodes: int, seed: int = 0, 
     from marl_cluster.sim import rollout, scripted
 
     scenario = _scenario(map_name, sim)
-    controller = scripted.get_controller(policy, map_name)
+    # by the scenario's name, so a map scaled through `sim.map_scale` is refused as MAP_xS is
+    controller = scripted.get_controller(policy, scenario.name)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     devices = parallel.resolve_devices(None)
@@ -302,7 +303,8 @@ def evaluate_scripted(map_name: str, policy: str, episodes: int, seed: int = 0, 
 
 def _scenario(map_name: str, sim=None):
     """The `Scenario` of `map_name` under `sim` (a `SimConfig`; None: the map's defaults), validated
-    before anything compiles; a `sim` of another map is refused."""
+    before anything compiles; a `sim` of another map is refused. Its `name` is the map's as played:
+    `MAP_xS` where `sim.map_scale` scales it."""
     from marl_cluster.config import SimConfig
     from marl_cluster.sim import maps
 
@@ -369,8 +371,9 @@ def evaluate_groups(map_name: str, episodes: int, k: int | None, stance: str, se
     from marl_cluster.sim.maps import split_scaled_name
 
     scenario = _scenario(map_name, sim)  # a ValueError listing the maps, or naming a bad field
-    base = split_scaled_name(map_name)[0]  # flat_x2 -> flat
-    k, fn = resolve_group_policy(map_name, policy, k)
+    played = scenario.name  # MAP_xS where sim.map_scale scales it, so its policy is resolved as such
+    base = split_scaled_name(played)[0]  # flat_x2 -> flat
+    k, fn = resolve_group_policy(played, policy, k)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if decomposition is None:

@@ -59,6 +59,9 @@ def test_the_evaluation_names_a_missing_reference_before_compiling():
     (["hill", "--set", "env.sim.n_enemies=400"], "map 'hill' cannot place 400 units for enemy squad 0"),
     (["flat", "--policy", "groups", "--k", "20", "--set", "env.sim.n_allies=15"],
      "EnvConfig.k must be an integer in [1, 15], got 20"),
+    # a map scaled through --set is refused where its name would be: the policies walk to fixed waypoints
+    (["flat", "--policy", "reference", "--set", "env.sim.map_scale=2"], "map 'flat_x2' has no reference strategy"),
+    (["hill", "--policy", "groups", "--set", "env.sim.map_scale=2"], "hill's group-level policy walks to fixed"),
 ])
 def test_evaluate_bad_arguments(capsys, args, message):
     assert message in one_line_error(capsys, evaluate.main, *args)
