@@ -62,6 +62,8 @@ def test_the_evaluation_names_a_missing_reference_before_compiling():
     # a map scaled through --set is refused where its name would be: the policies walk to fixed waypoints
     (["flat", "--policy", "reference", "--set", "env.sim.map_scale=2"], "map 'flat_x2' has no reference strategy"),
     (["hill", "--policy", "groups", "--set", "env.sim.map_scale=2"], "hill's group-level policy walks to fixed"),
+    (["flat_x2", "--policy", "groups", "--set", "env.sim.map_scale=2"],
+     "map 'flat_x2' is already scaled; for another scale set map_scale on its map ('flat')"),
 ])
 def test_evaluate_bad_arguments(capsys, args, message):
     assert message in one_line_error(capsys, evaluate.main, *args)
