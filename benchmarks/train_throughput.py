@@ -206,7 +206,17 @@ def main(argv: list[str] | None = None) -> int:
                 ap.error(f"--battles {b} is not divisible by --devices {d}")
     grid = [(p, k, b, d, buf, var) for p in args.presets for k in args.ks for b in args.battles
             for buf in args.buffers for var in args.variants for d in args.devices]
-    for p, k, b, _, buf, var in grid:  # a bad field or value of a variant, before anything compiles
+    if not args.interleave:
+        # the checks below build configs (a scenario's arrays): keep this parent process, which only
+        # launches the timed ones, off an accelerator whose memory they need
+        import jax
+
+        jax.config.update("jax_platforms", "cpu")
+    for p, k, b, _, buf, var in grid:  # a bad configuration or variant, before anything compiles
+        try:
+            config(args.map, p, k, b, buf)
+        except ValueError as e:
+            ap.error(str(e))
         try:
             config(args.map, p, k, b, buf, var)
         except ValueError as e:

@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE",
                     help="for a run directory: play it under a changed config, e.g. env.sim.live_enemies=40 "
                          "(fewer enemies alive at the start) or env.sim.live_allies=40; for a map: a battle "
-                         "field (env.sim.FIELD), e.g. env.sim.n_allies=15 env.sim.n_enemies=15")
+                         "field (env.sim.FIELD), e.g. --set env.sim.n_allies=15 --set env.sim.n_enemies=15")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
@@ -73,8 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     if split_scaled_name(args.map) is None:
         ap.error(f"map {args.map!r} is unknown and not a run directory; known maps: {', '.join(sorted(MAPS))} "
                  "(or MAP_xS, the map scaled by S, e.g. flat_x2)")
+    if args.frame_skip < 1:
+        ap.error(f"--frame-skip must be >= 1, got {args.frame_skip}")
     try:
-        sim = map_sim(args.map, args.set or ())
+        # the scripted armies act every --frame-skip ticks, the group policies through the env too
+        sim = dataclasses.replace(map_sim(args.map, args.set or ()), frame_skip=args.frame_skip)
     except ValueError as e:
         ap.error(str(e))
     if args.policy not in ALL_POLICIES:
@@ -90,8 +93,6 @@ def main(argv: list[str] | None = None) -> int:
               f"loss {out['loss_rate']:.3f} time-out {out['timeout_rate']:.3f} "
               f"allies alive {out['mean_allies_alive']:.1f} ({out['wall_s']:.1f}s)")
         return 0
-    if args.frame_skip < 1:
-        ap.error(f"--frame-skip must be >= 1, got {args.frame_skip}")
     try:
         out = evaluation.evaluate_scripted(args.map, args.policy, args.episodes, args.seed, args.frame_skip, sim=sim)
     except ValueError as e:
@@ -111,9 +112,9 @@ def main(argv: list[str] | None = None) -> int:
 def map_sim(map_name: str, overrides) -> SimConfig:
     """The `SimConfig` a map is evaluated under: its defaults with each 'env.sim.FIELD=VALUE' of
     `overrides` applied (`config.override`); a ValueError naming what is allowed for any other field,
-    for the two the evaluation sets itself (the map is the positional argument, the battle count is
-    the evaluation's batch) and for a value the field refuses. Whether the map can place the armies
-    is checked by the evaluators, before anything compiles."""
+    for the three the evaluation sets itself (the map is the positional argument, the battle count
+    is the evaluation's batch, the frame skip `--frame-skip`) and for a value the field refuses.
+    Whether the map can place the armies is checked by the evaluators, before anything compiles."""
     sim = SimConfig(map=map_name)
     for item in overrides:
         key, eq, value = item.partition("=")
@@ -124,9 +125,9 @@ def map_sim(map_name: str, overrides) -> SimConfig:
             raise ValueError(f"--set {key}: for a map, --set takes a battle field, env.sim.FIELD (e.g. "
                              "env.sim.n_allies=15); the other fields are for a run directory")
         field = key[len("env.sim."):]
-        if field in ("map", "n_battles"):
+        if field in ("map", "n_battles", "frame_skip"):
             raise ValueError(f"--set {key}: set by the evaluation itself (the map is the positional argument, "
-                             "the battles are --episodes)")
+                             "the battles are --episodes, the ticks a decision --frame-skip)")
         sim = override(sim, field, value.strip(), "env.sim.")
     return sim
 
@@ -160,8 +161,11 @@ def evaluate_run_dir(ap, args) -> int:
         # blob, and the map's reference where it has one (an unscaled one: its waypoints are fixed)
         sim = cfg.env.sim
         has_ref = sim.map in REFERENCE and sim.map_scale == 1
-        res += [evaluation.evaluate_scripted(sim.map, p, args.episodes, args.seed, sim=sim)
-                for p in ("blob", "reference") if p != "reference" or has_ref]
+        try:
+            res += [evaluation.evaluate_scripted(sim.map, p, args.episodes, args.seed, sim.frame_skip, sim=sim)
+                    for p in ("blob", "reference") if p != "reference" or has_ref]
+        except ValueError as e:
+            return cli.fail(e)
     for r in res:
         print(json.dumps(r))
     return 0

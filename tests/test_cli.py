@@ -54,6 +54,7 @@ def test_the_evaluation_names_a_missing_reference_before_compiling():
     (["hill", "--policy", "groups", "--stance", "hold"], "stance must be one of"),
     (["flat", "--set", "lr=0.1"], "--set lr: for a map, --set takes a battle field, env.sim.FIELD"),
     (["flat", "--set", "env.sim.n_battles=3"], "--set env.sim.n_battles: set by the evaluation itself"),
+    (["flat", "--set", "env.sim.frame_skip=4"], "the ticks a decision --frame-skip"),
     (["flat", "--set", "env.sim.n_allies"], "--set expects FIELD=VALUE, got 'env.sim.n_allies'"),
     (["flat", "--set", "env.sim.n_allies=0"], "SimConfig.n_allies must be an integer >= 1, got 0"),
     (["hill", "--set", "env.sim.n_enemies=400"], "map 'hill' cannot place 400 units for enemy squad 0"),

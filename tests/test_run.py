@@ -319,14 +319,15 @@ def test_evaluate_a_saved_run_reproduces_eval_json(full_run, capsys):
 def test_a_saved_run_plays_smaller_armies(full_run, capsys):
     """experiments.evaluate RUN --set env.sim.live_enemies=40: the policy trained against hill's
     48 enemies plays 40 (and 40 allies), the arrays and so the network unchanged; a size over the
-    arrays, a --set for a map name and --all-seeds with --set are refused in one line first."""
+    arrays, a --set outside the battle's fields for a map name and --all-seeds with --set are
+    refused in one line first."""
     assert evaluate.main([full_run, "--episodes", "6", "--set", "env.sim.live_enemies=40",
                           "--set", "env.sim.live_allies=40"]) == 0
     out = last_json(capsys)
     assert out["overrides"] == ["env.sim.live_enemies=40", "env.sim.live_allies=40"] and out["episodes"] == 6
     assert out["mean_allies_alive"] <= 40
     for argv, message in (([full_run, "--set", "env.sim.live_enemies=49"], "<= 48, got '49'"),
-                          (["hill", "--set", "env.sim.live_enemies=40"], "--set is for a run directory"),
+                          (["hill", "--set", "lr=0.1"], "for a map, --set takes a battle field"),
                           ([full_run, "--all-seeds", "--set", "env.sim.live_enemies=40"], "takes no --set")):
         with pytest.raises(SystemExit):
             evaluate.main(argv)

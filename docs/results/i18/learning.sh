@@ -1,7 +1,8 @@
 #!/bin/sh
 # Issue 18's learning comparison: episodes to 80 % for K-means k = 4 and the independent agent at one
-# budget (1M decisions), 3 seeds each, at each army size N where flat is a usable map
-# (docs/scaling.md, "Is flat well posed at each N?"). N = 45 is issue 14's comparison
+# budget (1M decisions), 3 seeds each: at 90 and 180 on flat scaled with the army, at 15 on flat's own
+# geometry with the armies thinned, the nearly well-posed choice there (docs/scaling.md, "Is flat
+# well posed at each N?"); the independent agent at 15 and 90 only. N = 45 is issue 14's comparison
 # (docs/results/i14/flat). From the repository root, one step at a time, each resumable:
 #
 #   sh docs/results/i18/learning.sh n15       # flat's own geometry, 15 v 15 (the armies thinned)
