@@ -312,10 +312,6 @@ def _scenario(map_name: str, sim=None):
     sim = SimConfig(map=map_name) if sim is None else sim
     if sim.map != map_name:
         raise ValueError(f"sim.map is {sim.map!r}, but the map evaluated is {map_name!r}")
-    if sim.map_scale != 1 and maps.split_scaled_name(map_name)[1] != 1:
-        # a scaled map scaled again has no MAP_xS name the policies could be resolved by
-        raise ValueError(f"map {map_name!r} is already scaled; for another scale set map_scale on its map "
-                         f"({maps.split_scaled_name(map_name)[0]!r}), not on it (got map_scale={sim.map_scale:g})")
     return maps.scenario_for(sim)
 
 

@@ -85,6 +85,8 @@ def test_maps_scale_with_the_army():
         maps.scenario_for(SimConfig(map="hill", map_scale=math.sqrt(1 / 3)))
     with pytest.raises(ValueError, match="SimConfig.map_scale must be"):
         SimConfig(map_scale=0.0)
+    with pytest.raises(ValueError, match=r"map 'flat_x2' is already scaled; .* on its map \('flat'\)"):
+        maps.scenario_for(SimConfig(map="flat_x2", map_scale=2.0))  # training refuses it as the evaluation does
     assert maps.scaled(maps.HILL, 1.0) is maps.HILL
 
 

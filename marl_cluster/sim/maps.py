@@ -362,6 +362,11 @@ def sim_map(name: str) -> MapSpec:
 def scenario_for(sim: SimConfig) -> Scenario:
     """The validated `Scenario` of a `SimConfig`: its map must be known and able to place the
     armies. Raises ValueError naming the field, the value and what is allowed."""
+    base, s = split_scaled_name(sim.map) or (sim.map, 1.0)
+    if sim.map_scale != 1 and s != 1:
+        # scaled twice, the map would have no MAP_xS name to be known by (the policies look it up)
+        raise ValueError(f"map {sim.map!r} is already scaled; for another scale set map_scale on its map "
+                         f"({base!r}), not on it (got SimConfig.map_scale={sim.map_scale:g})")
     spec = scaled(sim_map(sim.map), sim.map_scale)
     return make_scenario(spec, sim.n_allies, sim.n_enemies,
                          ally_targeting=sim.ally_targeting, enemy_targeting=sim.enemy_targeting,
