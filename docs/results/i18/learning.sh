@@ -16,14 +16,15 @@
 set -eu
 export RUNS=${RUNS:-/work/runs/i18} TUNE=${TUNE:-docs/results/i14/tune_hill}
 export SEEDS=${SEEDS:-"0 1 2"}
+K=${KEEP:-docs/results/i18}        # where the small files are kept (set it when running from a worktree)
 B=1e6
 case "${1:-}" in
   # at 15 the length-scaled map is won by no plan found, so the thinned one is used: flat's map with
   # 15 a side, its own directory so that its page is not mixed with the 45-a-side runs
-  n15) RUNS=$RUNS/thin15 KEEP=docs/results/i18/thin15 EXTRA="--set env.sim.n_allies=15 --set env.sim.n_enemies=15" \
+  n15) RUNS=$RUNS/thin15 KEEP=$K/thin15 EXTRA="--set env.sim.n_allies=15 --set env.sim.n_enemies=15" \
          sh docs/results/i14/run.sh budget flat $B kmeans_k4 independent ;;
-  n90) KEEP=docs/results/i18 sh docs/results/i14/run.sh budget flat_x1.41421 $B kmeans_k4 ;;
-  n180) KEEP=docs/results/i18 sh docs/results/i14/run.sh budget flat_x2 $B kmeans_k4 ;;
-  n90_ind) KEEP=docs/results/i18 sh docs/results/i14/run.sh budget flat_x1.41421 $B independent ;;
+  n90) KEEP=$K sh docs/results/i14/run.sh budget flat_x1.41421 $B kmeans_k4 ;;
+  n180) KEEP=$K sh docs/results/i14/run.sh budget flat_x2 $B kmeans_k4 ;;
+  n90_ind) KEEP=$K sh docs/results/i14/run.sh budget flat_x1.41421 $B independent ;;
   *) echo "usage: sh docs/results/i18/learning.sh n15|n90|n180|n90_ind" >&2; exit 2 ;;
 esac
