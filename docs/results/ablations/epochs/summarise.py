@@ -8,7 +8,6 @@ mode and sampled; per run its stop, wall-clock and median decisions/s a chunk.
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import statistics
@@ -23,14 +22,14 @@ TARGET = summaries.TARGET
 def run_rows(run: str) -> tuple[list[str], str]:
     rows = metrics.read_csv(os.path.join(run, "metrics.csv"))
     windows = metrics.over_last_episodes(rows)
-    checks = list(csv.DictReader(open(os.path.join(run, "mode_checks.csv"))))
+    checks = metrics.read_csv(os.path.join(run, "mode_checks.csv"), metrics.MODE_CHECK_COLUMNS)
     ev = json.load(open(os.path.join(run, "eval.json")))
     cfg = json.load(open(os.path.join(run, "config.json")))
     epochs = cfg["n_epochs"]
     lines = []
     for s in sorted({int(r["seed"]) for r in rows}):
         _, hit, episodes = summaries.first_crossing([r for r in windows if int(r["seed"]) == s])
-        mode = next((c for c in checks if int(c["seed"]) == s and float(c["win_rate"]) >= TARGET), None)
+        mode = next((c for c in checks if int(c["seed"]) == s and c["win_rate"] >= TARGET), None)
         e = ev["seeds"][s]
         to_mode = f"{int(mode['env_steps']):,}" if mode else "never"
         to_hit, to_episodes = (f"{int(hit['env_steps']):,}", f"{episodes:,.0f}") if hit else ("never", "never")
