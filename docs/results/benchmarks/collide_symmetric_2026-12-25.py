@@ -13,7 +13,6 @@ positions to float rounding (checked below for U = 2, 3, 7, 90, 91).
 times both, jitted and vmapped over 128 battles of 90 units, 200 calls a round, 5 rounds in
 alternating order. Output: collide_symmetric_2026-12-25.txt.
 """
-import sys
 import time
 
 import jax
@@ -108,4 +107,3 @@ if __name__ == "__main__":
         print(f"round {rnd}: us a call", {k: round(v) for k, v in us.items()},
               "speed of the symmetric pass:", round(us["today"] / us["symmetric"], 2),
               round(us["today"] / us["symmetric, no barrier"], 2))
-    sys.exit(0)

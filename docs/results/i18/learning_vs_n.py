@@ -12,8 +12,7 @@ training window, censored where a seed never got there, as every comparison page
     python docs/results/i18/learning_vs_n.py     # writes learning_vs_n.md and learning_vs_n.png here
 
 A size or decomposition with no kept run yet is left out of both. Censored seeds enter the means at
-their lower bound, so a mean with censored seeds is a lower bound too, and so is any ratio with a
-censored numerator; the table says how many seeds reached 80 %.
+their lower bound (the cells say how many), as on the comparison pages, whose cells these are.
 """
 
 from __future__ import annotations
@@ -21,9 +20,7 @@ from __future__ import annotations
 import os
 import sys
 
-import numpy as np
-
-from marl_cluster import comparison, metrics, runs, stats
+from marl_cluster import comparison, metrics, runs
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))  # docs/
@@ -52,15 +49,6 @@ def last_window(run_dir: str) -> float:
     return float(rows[-1]["win_rate"])
 
 
-def _mean_cell(rows: list[dict]) -> str:
-    to80 = [r["to80"] for r in rows]
-    vals = [c.value for c in to80]
-    cens = sum(c.censored for c in to80)
-    sd = stats.sample_sd(vals)
-    lower = "≥ " if cens else ""
-    return f"{lower}{np.mean(vals):,.0f}" + (f" ± {sd:,.0f}" if np.isfinite(sd) else "")
-
-
 def table(data: dict[int, dict[str, list[dict]]]) -> str:
     head = ("| N a side | decomposition | seeds | reached 80 % | episodes to 80 %, mean ± SD | "
             "independent ÷ K-means (bootstrap 95 %) | by the mode, of 1,000, per seed | "
@@ -72,14 +60,16 @@ def table(data: dict[int, dict[str, list[dict]]]) -> str:
             rows = groups.get(cfg)
             if not rows:
                 continue
-            ratio = "–"
-            if cfg == "independent" and "kmeans_k4" in groups:
-                ratio = stats.bootstrap_ratio([x["to80"] for x in rows],
-                                              [x["to80"] for x in groups["kmeans_k4"]]).text()
+            # the comparison pages' cells: the ratio sits on K-means' row, the independent agent's
+            # mean episodes over K-means'
+            ref = groups.get("independent") if cfg == "kmeans_k4" else None
+            mean, ratio = comparison._mean_and_ratio([x["to80"] for x in rows],
+                                                     [x["to80"] for x in ref] if ref else None,
+                                                     comparison._episodes)
             modes = " / ".join(f"{x['mode']:.3f}" for x in sorted(rows, key=lambda x: x["seed"]))
             last = " / ".join(f"{x['last_window']:.2f}" for x in sorted(rows, key=lambda x: x["seed"]))
             lines.append(f"| {n} | {label} | {len(rows)} | {sum(not x['to80'].censored for x in rows)} | "
-                         f"{_mean_cell(rows)} | {ratio} | {modes} | {last} |")
+                         f"{mean} | {ratio} | {modes} | {last} |")
     return head + "\n".join(lines) + "\n"
 
 
